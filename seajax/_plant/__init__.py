@@ -1,0 +1,1 @@
+"""The plant: linear and stepper models, the forearm load, signals, and `simulate`."""

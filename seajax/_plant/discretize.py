@@ -1,0 +1,82 @@
+"""Exact discretisation of a continuous linear system (ZOH and FOH) and the exact `lsim`."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import expm
+from jaxtyping import Array, Float
+
+__all__ = ["c2d", "lsim"]
+
+
+def _check_ab(A, B):
+    A, B = jnp.asarray(A), jnp.asarray(B)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"`A` must be square (n_x, n_x); got shape {A.shape}")
+    if B.ndim != 2 or B.shape[0] != A.shape[0]:
+        raise ValueError(f"`B` must have shape (n_x, n_u) = ({A.shape[0]}, n_u); got {B.shape}")
+    return A, B
+
+
+def c2d(
+    A: Float[Array, "n_x n_x"], B: Float[Array, "n_x n_u"], dt, *, method: str = "zoh"
+) -> tuple[Array, Array, Array]:
+    r"""Exact discretisation of `x' = A x + B u` with sample time `dt` (s).
+
+    - `"zoh"` (input held constant over a sample): $x_{k+1} = A_d x_k + B_d u_k$ with
+      $A_d = e^{A dt}$, $B_d = \int_0^{dt} e^{A s} ds\, B$; returns `(Ad, Bd, zeros)`.
+    - `"foh"` (input linear between samples, as `control.forced_response` and
+      `scipy.signal.lsim`): $x_{k+1} = A_d x_k + B_0 u_k + B_1 u_{k+1}$; returns
+      `(Ad, B0, B1)`.
+
+    Both come from one matrix exponential of a block matrix (Van Loan), so they are exact
+    up to `expm`'s rounding and differentiable in `A`, `B` and `dt`.
+    """
+    A, B = _check_ab(A, B)
+    if method not in ("zoh", "foh"):
+        raise ValueError(f"`method` must be 'zoh' or 'foh'; got {method!r}")
+    n, m = B.shape
+    dt = jnp.asarray(dt, dtype=A.dtype)
+    if method == "zoh":
+        M = jnp.zeros((n + m, n + m), A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
+        E = expm(M * dt)
+        return E[:n, :n], E[:n, n:], jnp.zeros_like(B)
+    # FOH: [[A, B, 0], [0, 0, I/dt], [0, 0, 0]] * dt
+    M = jnp.zeros((n + 2 * m, n + 2 * m), A.dtype)
+    M = M.at[:n, :n].set(A * dt).at[:n, n : n + m].set(B * dt)
+    M = M.at[n : n + m, n + m :].set(jnp.eye(m, dtype=A.dtype))
+    E = expm(M)
+    Ad, G1, G2 = E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
+    return Ad, G1 - G2, G2
+
+
+def lsim(
+    A: Float[Array, "n_x n_x"],
+    B: Float[Array, "n_x n_u"],
+    u: Float[Array, "times n_u"],
+    dt,
+    *,
+    x0: Float[Array, " n_x"] | None = None,
+    hold: str = "foh",
+) -> Float[Array, "times n_x"]:
+    """Exact response of `x' = A x + B u` to input samples `u[k] = u(k dt)`, s.
+
+    Between samples the input is held (`"zoh"`) or linearly interpolated (`"foh"`).
+    Returns the states at the sample times, shape `(len(u), n_x)`, `x[0] = x0`. One
+    `lax.scan` over the exact recurrence; jit, vmap and grad pass through.
+    """
+    A, B = _check_ab(A, B)
+    u = jnp.asarray(u, dtype=A.dtype)
+    if u.ndim != 2 or u.shape[1] != B.shape[1]:
+        raise ValueError(f"`u` must have shape (times, n_u={B.shape[1]}); got {u.shape}")
+    x0 = jnp.zeros(A.shape[0], A.dtype) if x0 is None else jnp.asarray(x0, A.dtype)
+    Ad, B0, B1 = c2d(A, B, dt, method=hold)
+
+    def step(x, uu):
+        uk, uk1 = uu
+        xn = Ad @ x + B0 @ uk + B1 @ uk1
+        return xn, xn
+
+    _, xs = jax.lax.scan(step, x0, (u[:-1], u[1:]))
+    return jnp.concatenate([x0[None], xs], axis=0)

@@ -19,6 +19,18 @@ from ._plant.linear import LinearModel as LinearModel
 from ._plant.linear import linear_model as linear_model
 from ._plant.linear import mechanical_energy as mechanical_energy
 from ._plant.linear import output_matrices as output_matrices
+from ._plant.load import forearm_load as forearm_load
+from ._plant.load import min_jerk_elbow as min_jerk_elbow
+from ._plant.load import sinusoidal_elbow as sinusoidal_elbow
+from ._plant.signals import ConstantInput as ConstantInput
+from ._plant.signals import SampledInput as SampledInput
+from ._plant.simulate import simulate as simulate
+from ._plant.simulate import integrate as integrate
+from ._plant.stepper import stall_force as stall_force
+from ._plant.stepper import stepper_initial_state as stepper_initial_state
+from ._plant.stepper import stepper_mechanical as stepper_mechanical
+from ._plant.trials import MotionTrials as MotionTrials
+from ._plant.trials import motion_trials as motion_trials
 
 # --- control (issue 3) ---
 

@@ -27,6 +27,7 @@ _POSITIVE = (
     "resistance",
     "inductance",
     "torque_constant",
+    "rated_current",
     "rotor_inertia",
     "supply_voltage",
     "g",
@@ -63,6 +64,9 @@ class SEAParams(eqx.Module):
     - `inductance`: phase winding inductance, H. Same datasheet: 2.8 mH (L/R = 1.9 ms).
     - `torque_constant`: `k_m` of Eqs. 1-7, N m/A (equals the back-emf constant in
       V s/rad). Same datasheet: 0.4 N m holding torque at 1.7 A -> 0.235 N m/A.
+    - `rated_current`: drive current limit per phase, A. Same datasheet: 1.7 A. The
+      microstepping drive regulates the phase-current amplitude to `duty * rated_current`;
+      in torque mode the current command is clipped to it.
     - `n_r`: number of rotor teeth, 50 for a 1.8 deg step (Table 3; `p` and `N_r` of
       Eqs. 1-7 are this one number, NOTES item 5). A Python int (it fixes no shape but
       is a count, not a tunable number).
@@ -74,7 +78,7 @@ class SEAParams(eqx.Module):
     - `detent_torque`: amplitude of the detent (cogging) torque, N m, acting as
       `-T_d sin(4 N_r theta)`. Paper silent: 0.015 N m (datasheet order).
     - `supply_voltage`: drive supply, V. Paper silent: 24 V. Phase voltages are clipped
-      to +-supply_voltage; the PWM duty scales the microstepping amplitude.
+      to +-supply_voltage (this, with the back-emf, sets the torque-speed curve).
     - `forearm_mass`: `m_arm` of Eq. 21, kg; paper 2.1 kg. (2.2 % of 70 kg is 1.54 kg,
       NOTES item 9; use `forearm_mass_from_body` for a patient.)
     - `g`: gravitational acceleration, m/s^2; 9.81.
@@ -95,6 +99,7 @@ class SEAParams(eqx.Module):
     resistance: Float[Array, ""] = eqx.field(converter=_arr, default=1.5)
     inductance: Float[Array, ""] = eqx.field(converter=_arr, default=2.8e-3)
     torque_constant: Float[Array, ""] = eqx.field(converter=_arr, default=0.235)
+    rated_current: Float[Array, ""] = eqx.field(converter=_arr, default=1.7)
     rotor_inertia: Float[Array, ""] = eqx.field(converter=_arr, default=5.4e-6)
     rotor_friction: Float[Array, ""] = eqx.field(converter=_arr, default=1e-4)
     detent_torque: Float[Array, ""] = eqx.field(converter=_arr, default=0.015)

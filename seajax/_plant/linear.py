@@ -8,7 +8,7 @@ from jaxtyping import Array, Float
 
 from .._params import SEAParams
 
-__all__ = ["linear_model", "LinearModel", "output_matrices", "mechanical_energy"]
+__all__ = ["linear_model", "linear_field", "LinearModel", "output_matrices", "mechanical_energy"]
 
 STATE_NAMES = ("x1", "v1", "x2", "v2")
 INPUT_NAMES = ("F_m", "F_load")
@@ -54,8 +54,8 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
 
     - `params`: a `SEAParams`.
     - `include_rotor`: if `True`, the carriage also carries the motor rotor reflected
-      through a rigid lead screw: mass `M1 + J / (eta rho^2)` and viscous friction
-      `2 C1`-parallel term `b / (eta rho^2)` to ground, with `rho = lead / (2 pi)`. This is
+      through a rigid lead screw: mass `M1 + eta J / rho^2` and a viscous friction to
+      ground `eta b / rho^2` (N s/m), with `rho = lead / (2 pi)`. This is
       the linearisation of the stepper plant in torque mode, for designing a controller
       that will run on `simulate(..., model="stepper")`. `F_m` is then the screw force
       `2 pi eta T / lead`. Default `False`: the paper's model.
@@ -67,8 +67,8 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
     c_ground = jnp.zeros_like(params.m1)
     if include_rotor:
         rho = params.screw_ratio
-        m1 = m1 + params.rotor_inertia / (params.efficiency * rho**2)
-        c_ground = params.rotor_friction / (params.efficiency * rho**2)
+        m1 = m1 + params.efficiency * params.rotor_inertia / rho**2
+        c_ground = params.efficiency * params.rotor_friction / rho**2
     mo = params.m_out
     k4, c1, c2 = 4 * params.k, 2 * params.c1, params.c2
     z, o = jnp.zeros_like(m1), jnp.ones_like(m1)
@@ -119,3 +119,9 @@ def mechanical_energy(params: SEAParams, x: Float[Array, "... 4"]) -> Float[Arra
     """Kinetic plus spring energy of the two-mass state `[x1, v1, x2, v2]`, J."""
     x1, v1, x2, v2 = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
     return 0.5 * params.m1 * v1**2 + 0.5 * params.m_out * v2**2 + 2 * params.k * (x1 - x2) ** 2
+
+
+def linear_field(t, x: Float[Array, " 4"], u: Float[Array, " 2"], params: SEAParams) -> Array:
+    """Vector field `x' = A x + B u` of the linear SEA (no limits), for the diffrax adapter."""
+    A, B = linear_model(params)
+    return A @ x + B @ u

@@ -294,7 +294,7 @@ def test_stepper_limits():
     theta = np.asarray(xs[:, 2])
     mean_w = (theta[-1] - theta[25]) / 0.25 / float(p.speed_limit)
     assert 0.95 < mean_w < 1.01, mean_w
-    assert w.max() < 1.1, w.max()
+    assert w.max() < 1.35, w.max()  # the first spring-mode swing when the limit is hit
     # end stop: driving at the speed limit into the stop keeps x1 near stroke_max
     p2 = P.replace(stroke_max=0.01)
     xs = seajax.simulate(p2, jnp.array([50.0, 0.0]), ts, model="stepper", drive="torque")

@@ -44,7 +44,9 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
     r"""The SEA's linear state space, paper Eqs. 12-20 with NOTES items 1-2 fixed.
 
     $$M_1 \ddot x_1 + 2C_1(\dot x_1 - \dot x_2) + 4k(x_1 - x_2) = F_m \quad (13)$$
-    $$(M_2+M_3)\ddot x_2 - 2C_1\dot x_1 + (2C_1 + C_2)\dot x_2 - 4k(x_1 - x_2) = F_{load} \quad (12)$$
+    $$M_{23}\ddot x_2 - 2C_1\dot x_1 + (2C_1 + C_2)\dot x_2 - 4k(x_1 - x_2) = F_{load} \quad (12)$$
+
+    with $M_{23} = M_2 + M_3$.
 
     The output-plate damping is `-(2 C1 + C2)/(M2 + M3)` (Eq. 12, passive), not
     Eq. 17's `(C2 - 2 C1)/(M2 + M3)` (NOTES item 1); `B` keeps both input columns

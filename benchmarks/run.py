@@ -1,0 +1,82 @@
+"""Run every benchmark and write the results table.
+
+    python benchmarks/run.py [--out benchmarks/RESULTS.md] [-k EXPR]
+
+Runs `pytest benchmarks/ --benchmark-enable --benchmark-json=...`, then writes a Markdown
+table: one row per benchmark with its time, the peer it is compared with, the ratio
+(peer time / seajax time, measured in the same run), compile time, device and dtype.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def table(data: dict) -> str:
+    mi = data.get("machine_info", {})
+    lines = [
+        "# seajax benchmark results",
+        "",
+        f"Machine: {mi.get('cpu', {}).get('brand_raw', platform.processor())}, "
+        f"{os.cpu_count()} cores, Python {mi.get('python_version', platform.python_version())}. "
+        f"Date: {data.get('datetime', '')}.",
+        "Ratio = peer time / seajax time, both measured in the same run; compile time is "
+        "reported apart from run time.",
+        "",
+        "| benchmark | seajax (median) | peer | ratio | compile s | device | dtype | notes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for b in data.get("benchmarks", []):
+        ex = b.get("extra_info", {})
+        med = b["stats"]["median"]
+        ratio = ex.get("ratio")
+        lines.append(
+            "| {name} | {t} | {peer} | {ratio} | {comp} | {dev} | {dt} | {notes} |".format(
+                name=b["name"],
+                t=f"{med * 1e3:.3f} ms" if med < 1 else f"{med:.3f} s",
+                peer=ex.get("peer", ""),
+                ratio=f"{ratio:.1f}x" if isinstance(ratio, (int, float)) else "",
+                comp=f"{ex['compile_s']:.2f}" if "compile_s" in ex else "",
+                dev=ex.get("device", ""),
+                dt=ex.get("dtype", ""),
+                notes=str(ex.get("notes", "")).replace("|", "/"),
+            )
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(HERE / "RESULTS.md"))
+    ap.add_argument("-k", default=None, help="pytest -k expression to select benchmarks")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        js = Path(tmp) / "bench.json"
+        cmd = [sys.executable, "-m", "pytest", str(HERE), "--benchmark-enable",
+               "--benchmark-only", f"--benchmark-json={js}", "-q", "-p", "no:cacheprovider"]
+        if args.k:
+            cmd += ["-k", args.k]
+        rc = subprocess.call(cmd, cwd=HERE.parent)
+        if not js.exists():
+            print("no benchmark results were written", file=sys.stderr)
+            return rc or 1
+        data = json.loads(js.read_text())
+    out = Path(args.out)
+    tmp_out = out.with_suffix(".tmp")
+    tmp_out.write_text(table(data))
+    os.replace(tmp_out, out)
+    print(f"wrote {out}")
+    return rc
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

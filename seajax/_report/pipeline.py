@@ -1,0 +1,274 @@
+"""`reproduce`: the whole paper end to end, as a library function of its configuration.
+
+The CLI (`seajax reproduce`) is a thin wrapper. Each stage reads the configuration and the
+results of earlier stages, adds numbers to `results` (all of them go to `results.json`),
+figures (to `figures/*.png`) and a Markdown section of the report.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .config import default_config, merge_config, to_toml
+from .deviations import DEVIATIONS
+
+__all__ = ["Context", "reproduce", "STAGES", "params_from_config", "write_outputs"]
+
+
+@dataclasses.dataclass
+class Context:
+    """What the stages share: configuration, results, figures and report sections."""
+
+    config: dict
+    quick: bool
+    results: dict = dataclasses.field(default_factory=dict)
+    figures: dict = dataclasses.field(default_factory=dict)  # name -> matplotlib Figure
+    sections: list = dataclasses.field(default_factory=list)  # (title, markdown)
+    timings: dict = dataclasses.field(default_factory=dict)
+
+
+def params_from_config(config: dict):
+    """`SEAParams` from the `[plant]` section."""
+    from .._params import SEAParams
+    from .config import ConfigError
+
+    plant = dict(config["plant"])
+    plant["n_r"] = int(plant["n_r"])
+    try:
+        return SEAParams(**plant)
+    except ValueError as e:
+        raise ConfigError(f"config section [plant]: {e}") from None
+
+
+def _fmt(x, digits=4) -> str:
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    x = float(x)
+    if x == 0 or not math.isfinite(x):
+        return str(x)
+    return f"{x:.{digits}g}"
+
+
+def md_table(header, rows) -> str:
+    """A Markdown table from a header and rows of cells."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        out.append("| " + " | ".join(c if isinstance(c, str) else _fmt(c) for c in r) + " |")
+    return "\n".join(out)
+
+
+def _matrix_md(name, M) -> str:
+    M = np.asarray(M)
+    rows = ["    " + "  ".join(f"{v: .4g}" for v in row) for row in M]
+    return f"`{name}` =\n\n" + "\n".join(rows)
+
+
+# --- stages -------------------------------------------------------------------------------
+
+
+def stage_plant(ctx: Context) -> None:
+    """The linear model (Eqs. 12-20, NOTES items 1-2) and the parameters in force."""
+    from .._plant.linear import linear_model
+    from .._plant.stepper import stall_force
+
+    p = params_from_config(ctx.config)
+    A, B = linear_model(p)
+    ev = np.linalg.eigvals(np.asarray(A))
+    ctx.results["plant"] = {
+        "A": np.asarray(A).tolist(),
+        "B": np.asarray(B).tolist(),
+        "eigenvalues_real": ev.real.tolist(),
+        "eigenvalues_imag": ev.imag.tolist(),
+        "natural_frequency_hz": float(np.max(np.abs(ev.imag)) / (2 * np.pi)),
+        "stall_force_N": float(stall_force(p)),
+    }
+    text = (
+        "State `[x1, v1, x2, v2]` (carriage and output plate), inputs `[F_m, F_load]`. "
+        "Eq. 12's passive damping sign is used (NOTES item 1) and `B` keeps the load column "
+        "(NOTES item 2).\n\n"
+        + _matrix_md("A", A) + "\n\n" + _matrix_md("B", B)
+        + f"\n\nSpring-mode natural frequency: "
+        f"{ctx.results['plant']['natural_frequency_hz']:.1f} Hz; the drive's stall force "
+        f"(rated current through the screw): {ctx.results['plant']['stall_force_N']:.1f} N."
+    )
+    ctx.sections.append(("Plant: the linear model (Eqs. 12-20)", text))
+
+
+def stage_trials(ctx: Context) -> None:
+    """Table 2 / Fig. 6: stroke over time for the four (stiffness, speed) trials."""
+    import matplotlib.pyplot as plt
+
+    from .._plant.trials import motion_trials
+
+    p = params_from_config(ctx.config)
+    cfg = ctx.config["trials"]
+    n = 101 if ctx.quick else int(cfg["n_samples"])
+    r = motion_trials(p, duration=cfg["duration"], n_samples=n, duty=cfg["duty"], ramp=cfg["ramp"])
+    ts = np.asarray(r.ts)
+    stroke = np.asarray(r.stroke)
+    defl = np.asarray(r.deflection)
+    rows = []
+    for i in range(stroke.shape[0]):
+        rows.append([f"Trial {i + 1}", float(r.stiffness[i]) / 1e3, float(r.speed_rpm[i]),
+                     stroke[i, -1] * 1e3, np.abs(defl[i]).max() * 1e3])
+    ctx.results["trials"] = {
+        "stiffness_N_per_mm": [float(k) / 1e3 for k in r.stiffness],
+        "speed_rpm": [float(s) for s in r.speed_rpm],
+        "final_stroke_mm": (stroke[:, -1] * 1e3).tolist(),
+        "peak_deflection_mm": (np.abs(defl).max(axis=1) * 1e3).tolist(),
+    }
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for i in range(stroke.shape[0]):
+        ax.plot(ts, stroke[i] * 1e3, label=f"Trial {i + 1}: {rows[i][1]:.0f} N/mm, "
+                f"{rows[i][2]:.0f} rpm")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("stroke x2 (mm)")
+    ax.set_title("Fig. 6 reproduced: actuator stroke (stepper model)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    ctx.figures["fig6_stroke"] = fig
+    text = (
+        "Stepper model, open-loop microstepping at the rated current with a 50 ms speed ramp, "
+        "against the forearm load of a minimum-jerk elbow flexion 30-150 deg "
+        f"over {cfg['duration']} s (one `jax.vmap` call over the four trials). The paper's "
+        "Fig. 6 gives no numbers to compare with; the stroke follows `lead * speed * t` "
+        "while the drive keeps step, and the stiffer springs deflect less.\n\n"
+        + md_table(["trial", "k (N/mm)", "speed (rpm)", "stroke at end (mm)",
+                    "peak spring deflection (mm)"], rows)
+        + "\n\n![Fig. 6](figures/fig6_stroke.png)"
+    )
+    ctx.sections.append(("Motion trials (Table 2, Fig. 6)", text))
+
+
+STAGES: list[tuple[str, Callable[[Context], None]]] = [
+    ("plant", stage_plant),
+    ("motion trials", stage_trials),
+]
+
+
+def _deviations_md() -> str:
+    rows = [[str(i), t, d, w] for i, t, d, w in DEVIATIONS]
+    return (
+        "Each item of the paper's reading notes (NOTES.md) where the paper contradicts "
+        "itself or is silent, and what seajax does.\n\n"
+        + md_table(["NOTES item", "topic", "seajax's choice", "where"], rows)
+    )
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else str(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+def report_markdown(ctx: Context) -> str:
+    """The report text: a header, every stage's section, the deviations and timings."""
+    lines = [
+        "# seajax: the reference paper reproduced",
+        "",
+        "*Modeling and Control of a Novel Design of Series Elastic Actuator for Upper Limb "
+        "Rehabilitation*, reproduced end to end by `seajax reproduce`"
+        + (" (quick mode: reduced sizes, numbers not for citation)" if ctx.quick else "")
+        + ". Every number here is in `results.json`; `config.toml` repeats the run.",
+        "",
+    ]
+    for title, body in ctx.sections:
+        lines += [f"## {title}", "", body, ""]
+    lines += ["## Deviations from the paper", "", _deviations_md(), ""]
+    lines += ["## Run time", "", md_table(["stage", "seconds"],
+              [[k, v] for k, v in ctx.timings.items()]), ""]
+    return "\n".join(lines)
+
+
+def write_outputs(ctx: Context, out_dir) -> Path:
+    """Write report.md, results.json, config.toml and figures/ atomically into `out_dir`.
+
+    Everything is written into a temporary directory beside `out_dir` and renamed into
+    place at the end, so an interrupted run never leaves a partial `out_dir`; an existing
+    `out_dir` is replaced only once the new one is complete.
+    """
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir).resolve()
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        (tmp / "figures").mkdir()
+        for name, fig in ctx.figures.items():
+            fig.savefig(tmp / "figures" / f"{name}.png", dpi=110)
+            plt.close(fig)
+        (tmp / "report.md").write_text(report_markdown(ctx))
+        results = {"results": ctx.results, "timings_s": ctx.timings, "quick": ctx.quick}
+        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+        (tmp / "config.toml").write_text(to_toml(ctx.config))
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
+            os.rename(out_dir, old / "prev")
+            os.rename(tmp, out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def reproduce(
+    config: dict | None = None,
+    out_dir=None,
+    *,
+    quick: bool | None = None,
+    progress: Callable[[str], None] | None = None,
+    stages: list[str] | None = None,
+) -> Context:
+    """Run the pipeline: plant -> trials -> identification -> control -> tuning -> report.
+
+    **Arguments:** `config` (a dict like `default_config()`; missing keys take the
+    defaults, unknown keys raise), `out_dir` (write the outputs there; `None` writes
+    nothing), `quick` (reduced sizes, for tests; default from `config["run"]["quick"]`),
+    `progress` (called with a line of text per stage), `stages` (names to run; default all).
+
+    **Returns:** the `Context` with `results`, `figures`, `sections` and `timings`.
+    """
+    cfg = merge_config(default_config(), config or {})
+    if quick is not None:
+        cfg["run"]["quick"] = bool(quick)
+    params_from_config(cfg)  # validate the plant before any work
+    ctx = Context(config=cfg, quick=cfg["run"]["quick"])
+    names = [n for n, _ in STAGES]
+    if stages is not None:
+        bad = [s for s in stages if s not in names]
+        if bad:
+            raise ValueError(f"`stages` has unknown stage(s) {bad}; stages are {names}")
+    todo = [(n, f) for n, f in STAGES if stages is None or n in stages]
+    for i, (name, fn) in enumerate(todo):
+        if progress:
+            progress(f"[{i + 1}/{len(todo)}] {name} ...")
+        t0 = time.perf_counter()
+        fn(ctx)
+        ctx.timings[name] = round(time.perf_counter() - t0, 3)
+        if progress:
+            progress(f"[{i + 1}/{len(todo)}] {name} done in {ctx.timings[name]:.1f} s")
+    if out_dir is not None:
+        write_outputs(ctx, out_dir)
+    return ctx

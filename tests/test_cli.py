@@ -1,0 +1,100 @@
+"""The command line: `seajax reproduce --quick` writes every section; error paths exit 2."""
+
+import json
+import tomllib
+
+import pytest
+
+from seajax import cli
+from seajax._report.config import default_config, load_config, merge_config, to_toml
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "out"
+    rc = cli.main(["reproduce", "--quick", "--out", str(out)])
+    return rc, out
+
+
+def test_reproduce_quick_writes_every_section(quick_run):
+    rc, out = quick_run
+    assert rc == 0
+    report = (out / "report.md").read_text()
+    from seajax._report.pipeline import STAGES
+
+    for title in [
+        "Plant: the linear model (Eqs. 12-20)",
+        "Motion trials (Table 2, Fig. 6)",
+        "Deviations from the paper",
+        "Run time",
+    ]:
+        assert f"## {title}" in report
+    assert report.count("\n## ") >= len(STAGES) + 2
+    for i in range(1, 17):
+        assert f"| {i} |" in report  # every NOTES item is answered
+    res = json.loads((out / "results.json").read_text())
+    assert len(res["results"]["trials"]["final_stroke_mm"]) == 4
+    assert (out / "figures" / "fig6_stroke.png").stat().st_size > 1000
+    # config.toml repeats the run: it reads back to the configuration that ran
+    cfg = load_config(out / "config.toml")
+    assert cfg["run"]["quick"] is True
+    assert cfg["plant"] == default_config()["plant"]
+
+
+def test_config_defaults_round_trip(capsys):
+    assert cli.main(["config", "--defaults"]) == 0
+    text = capsys.readouterr().out
+    assert merge_config(default_config(), tomllib.loads(text)) == default_config()
+    assert to_toml(default_config()) == text
+
+
+def test_bad_config_key_suggests_nearest(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant]\nstifnes = 1.0\n[pso]\nn_particle = 3\n")
+    out = tmp_path / "out"
+    rc = cli.main(["reproduce", "--quick", "--config", str(bad), "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "unknown config key `plant.stifnes`" in err and str(bad) in err
+    assert not out.exists()
+    bad.write_text("[pso]\nn_particle = 3\n")
+    assert cli.main(["reproduce", "--config", str(bad), "--out", str(out)]) == 2
+    assert "did you mean `n_particles`?" in capsys.readouterr().err
+    bad.write_text("[plantt]\nk = 3\n")
+    assert cli.main(["reproduce", "--config", str(bad), "--out", str(out)]) == 2
+    assert "unknown config key `plantt`; did you mean `plant`?" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_bad_config_values(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    for text, msg in [
+        ("[plant]\nk = 'soft'\n", "config key `plant.k` must be a number; got 'soft'"),
+        ("[run]\nseed = 1.5\n", "config key `run.seed` must be an integer; got 1.5"),
+        ("[pso]\nlower = [1.0]\n", "config key `pso.lower` must be a list of 2 numbers"),
+        ("[plant\nk = 1\n", "not valid TOML"),
+        ("[plant]\nk = -5.0\n", "SEAParams.k must be > 0; got -5.0"),
+    ]:
+        bad.write_text(text)
+        rc = cli.main(["reproduce", "--quick", "--config", str(bad), "--out", str(tmp_path / "o")])
+        captured = capsys.readouterr()
+        assert rc == 2, text
+        assert msg in captured.err, (text, captured.err)
+        assert not (tmp_path / "o").exists()
+
+
+def test_missing_config_file(tmp_path, capsys):
+    rc = cli.main(["reproduce", "--config", str(tmp_path / "nope.toml"), "--out", str(tmp_path)])
+    assert rc == 2
+    assert "config file not found" in capsys.readouterr().err
+
+
+def test_simulate_command(tmp_path, capsys):
+    out = tmp_path / "states.csv"
+    rc = cli.main(["simulate", "--duration", "0.05", "--samples", "11", "--out", str(out)])
+    assert rc == 0
+    lines = out.read_text().splitlines()
+    assert lines[0] == "t,x1,v1,x2,v2" and len(lines) == 12
+    assert cli.main(["simulate", "--duration", "-1"]) == 2
+    assert "--duration must be > 0 s; got -1.0" in capsys.readouterr().err
+    assert cli.main(["config"]) == 2

@@ -1,0 +1,84 @@
+"""Regression test for the jaxlib 0.10 CPU deadlock (see `seajax/_xla.py`).
+
+One jitted function holding two independent batched LAPACK calls (`vmap(solve)` beside
+`vmap(inv)`) hangs forever on a 2-core CPU under XLA's concurrency-optimised scheduler.
+`import seajax` turns that scheduler off. The check runs in a fresh interpreter (the flag
+only counts before the backend starts) under a timeout, so a regression fails instead of
+hanging the suite.
+"""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = r"""
+import os
+import seajax  # must come first: it sets XLA_FLAGS before JAX starts its backend
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+assert "--xla_cpu_enable_concurrency_optimized_scheduler=false" in os.environ["XLA_FLAGS"]
+
+@jax.jit
+def two_lapack_calls(a, b):
+    return jax.vmap(jnp.linalg.solve)(a, b), jax.vmap(jnp.linalg.inv)(a), jax.vmap(
+        jax.scipy.linalg.expm)(a * 1e-2)
+
+key = jax.random.PRNGKey(0)
+a = jax.random.normal(key, (64, 6, 6)) + 6 * jnp.eye(6)
+b = jax.random.normal(key, (64, 6))
+for _ in range(5):
+    x, inv, e = jax.block_until_ready(two_lapack_calls(a, b))
+print("ok", float(jnp.abs(jnp.einsum("bij,bj->bi", a, x) - b).max()))
+"""
+
+
+def _run(env):
+    return subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_import_seajax_sets_flag_and_batched_lapack_calls_finish():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    try:
+        out = _run(env)
+    except subprocess.TimeoutExpired:
+        pytest.fail("batched LAPACK calls side by side hung: the XLA scheduler flag is not set")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith("ok")
+    assert float(out.stdout.split()[1]) < 1e-10
+
+
+def test_user_choice_of_the_flag_is_respected():
+    from seajax._xla import ensure_safe_xla_flags
+
+    old = os.environ.get("XLA_FLAGS")
+    try:
+        os.environ["XLA_FLAGS"] = "--xla_cpu_enable_concurrency_optimized_scheduler=true"
+        assert ensure_safe_xla_flags() is True
+        assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_concurrency_optimized_scheduler=true"
+    finally:
+        if old is None:
+            os.environ.pop("XLA_FLAGS", None)
+        else:
+            os.environ["XLA_FLAGS"] = old
+
+
+def test_warns_when_backend_already_started():
+    from seajax._xla import ensure_safe_xla_flags
+
+    old = os.environ.get("XLA_FLAGS")
+    try:
+        os.environ["XLA_FLAGS"] = ""
+        import jax.numpy as jnp
+
+        jnp.zeros(1).block_until_ready()  # the backend is running in this process
+        with pytest.warns(RuntimeWarning, match="started before `import seajax`"):
+            assert ensure_safe_xla_flags() is False
+    finally:
+        if old is None:
+            os.environ.pop("XLA_FLAGS", None)
+        else:
+            os.environ["XLA_FLAGS"] = old

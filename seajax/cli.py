@@ -23,8 +23,9 @@ class UsageError(ValueError):
 
 def _setup_jax():
     os.environ.setdefault("MPLBACKEND", "Agg")
-    import seajax  # noqa: F401  (sets the XLA flag before the backend starts)
     import jax
+
+    import seajax  # noqa: F401  (sets the XLA flag before the backend starts)
 
     jax.config.update("jax_enable_x64", True)  # seajax's entry points run in float64
 
@@ -143,7 +144,76 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_more_commands(sub) -> None:
-    """Commands contributed by the tuning and identification parts (see below)."""
+    """The tuning and identification commands."""
+    t = sub.add_parser("tune", help="tune the LQR weights with the PSO (the benchmark task)")
+    g = t.add_mutually_exclusive_group()
+    g.add_argument("--preset", choices=["paper"], default=None,
+                   help="paper: the task of PSO_LQR_TASK.md (10 particles, 1000 iterations)")
+    g.add_argument("--config", default=None, help="TOML configuration: [plant], [pso], [control]")
+    t.add_argument("--parametrisation", choices=["paper", "log_diag"], default="paper")
+    t.add_argument("--seed", type=int, default=None, help="PRNG seed (default [run] seed)")
+    t.add_argument("--json", default=None, help="write the result as JSON to this file")
+    t.set_defaults(func=cmd_tune)
+
+
+def cmd_tune(args) -> int:
+    import json
+    import time
+
+    import jax
+    import jax.random as jr
+    import numpy as np
+
+    from ._report.pipeline import params_from_config
+    from ._tune.pso import pso
+    from ._tune.task import pso_lqr_task
+
+    cfg = _load_cfg(args.config)
+    params = params_from_config(cfg)
+    c, ps = cfg["control"], cfg["pso"]
+    t_start = time.perf_counter()
+    task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
+                        effort_weight=c["effort_weight"], r_scale=c["r_scale"],
+                        parametrisation=args.parametrisation)
+    lo, hi = task.bounds
+    if args.parametrisation == "paper":
+        lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
+    seed = cfg["run"]["seed"] if args.seed is None else args.seed
+
+    def run():
+        return pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed), n_particles=ps["n_particles"],
+                   n_iters=ps["n_iters"], w=ps["w"], c1=ps["c1"], c2=ps["c2"], vectorized=True)
+
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run())
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(run())
+    run_s = time.perf_counter() - t0
+    out = {
+        "task": "PSO_LQR_TASK.md" if args.preset == "paper" or not args.config else args.config,
+        "parametrisation": args.parametrisation,
+        "best_position": np.asarray(res.best_position).tolist(),
+        "best_fitness": float(res.best_fitness),
+        "n_evaluations": int(res.n_evaluations),
+        "compile_s": round(first - run_s, 3),
+        "run_s": round(run_s, 4),
+        "evaluations_per_s": float(res.n_evaluations) / run_s,
+        "total_s_from_start": round(time.perf_counter() - t_start, 3),
+        "seed": seed,
+        "device": jax.devices()[0].platform,
+        "dtype": str(res.best_position.dtype),
+    }
+    w = ", ".join(f"{v:.6g}" for v in out["best_position"])
+    print(f"best weights: [{w}]  ({args.parametrisation} parametrisation)")
+    print(f"best fitness: {out['best_fitness']:.6e}")
+    print(f"compile: {out['compile_s']:.2f} s   run: {out['run_s']:.3f} s   "
+          f"({out['evaluations_per_s']:.0f} fitness evaluations/s, {out['device']}, "
+          f"{out['dtype']})")
+    if args.json:
+        _atomic_write_text(Path(args.json), json.dumps(out, indent=2))
+        print(f"wrote {args.json}")
+    return 0
 
 
 def main(argv=None) -> int:

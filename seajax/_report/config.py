@@ -36,15 +36,13 @@ def default_config() -> dict:
         "plant": plant,
         "trials": {"duration": 1.0, "n_samples": 501, "duty": 1.0, "ramp": 0.05},
         "ident": {
-            "dt": 0.01,
-            "n_samples": 3000,
-            "noise_std": 0.002,
+            "dt": 0.001,
+            "n_samples": 4000,
             "order": 4,
             "na": 2,
             "nb": 2,
             "nc": 2,
             "nk": 1,
-            "nn_hidden": 15,
             "nn_epochs": 3000,
         },
         "control": {

@@ -150,9 +150,173 @@ def stage_trials(ctx: Context) -> None:
     ctx.sections.append(("Motion trials (Table 2, Fig. 6)", text))
 
 
+def stage_ident(ctx: Context) -> None:
+    """Table 6, Figs. 7, 8 and 10: subspace, ARMAX and network models of the SEA."""
+    import jax.random as jr
+
+    from ..ident._paper import paper_figures, paper_table6
+
+    p = params_from_config(ctx.config)
+    c = ctx.config["ident"]
+    n = 1500 if ctx.quick else int(c["n_samples"])
+    epochs = 100 if ctx.quick else int(c["nn_epochs"])
+    res = paper_table6(
+        key=jr.PRNGKey(ctx.config["run"]["seed"]), params=p, n_samples=n, dt=c["dt"],
+        ss_order=int(c["order"]), armax_orders=(int(c["na"]), int(c["nb"]), int(c["nc"]),
+                                                 int(c["nk"])),
+        nn_epochs=epochs,
+    )  # fmt: skip
+    ctx.results["identification"] = {"rows": res.rows(), "settings": dict(res.settings)}
+    for name, fig in paper_figures(res).items():
+        ctx.figures[name] = fig
+    text = (
+        "Simulated identification experiment on the stepper model (NOTES item 10: inputs the "
+        "commanded motor speed and the PWM duty of the microstepping drive, outputs the "
+        "carriage and output-plate velocities, measurement noise, stated sample time), split "
+        "70/15/15 in time order. Paper column: Table 6 (RMSE, NRMSE, Pearson, Spearman) and "
+        "the state-space fits of Sec. 3.1. The paper's experiment is not specified, so the "
+        "numbers are comparable in kind, not digit for digit.\n\n"
+        + res.to_markdown()
+        + "\n\n![Fig. 7](figures/fig7.png)\n\n![Fig. 8](figures/fig8.png)\n\n"
+        "![Fig. 10](figures/fig10.png)"
+    )
+    ctx.sections.append(("Identification: Table 6, Figs. 7, 8 and 10", text))
+
+
+def stage_controllability(ctx: Context) -> None:
+    """Eq. 26: rank of [B AB A^2B A^3B] for the SEA."""
+    from .._control.structure import sea_controllability
+
+    p = params_from_config(ctx.config)
+    rows = []
+    out = {}
+    for inputs in ("F_m", "both"):
+        rep = sea_controllability(p, inputs=inputs)
+        out[inputs] = {"rank": int(rep.rank), "condition": float(rep.condition),
+                       "scaled_rank": int(rep.scaled_rank),
+                       "singular_values": np.asarray(rep.singular_values).tolist()}
+        rows.append([inputs, int(rep.rank), float(rep.condition), int(rep.scaled_rank),
+                     "yes" if bool(rep.controllable) else "no"])
+    ctx.results["controllability"] = out
+    text = (
+        "Paper: full rank, all four states controllable. seajax agrees, with the motor force "
+        "alone (the physical controller, NOTES item 3) and with both columns of Eq. 18. The "
+        "condition number of the raw matrix shows how far from marginal the rank is; the "
+        "scaled rank uses states in cm and cm/s and a unit time scale.\n\n"
+        + md_table(["inputs", "rank", "condition number", "scaled rank", "controllable"], rows)
+    )
+    ctx.sections.append(("Controllability (Eq. 26)", text))
+
+
+def stage_table7(ctx: Context) -> None:
+    """Table 7 and Fig. 11: default LQR against PSO-tuned LQRs under the disturbances."""
+    import jax.random as jr
+
+    from .._tune.table7 import PAPER_TABLE7, default_scenarios, plot_fig11, table7
+
+    p = params_from_config(ctx.config)
+    ps = ctx.config["pso"]
+    n_iters = 100 if ctx.quick else int(ps["n_iters"])
+    steps = 30 if ctx.quick else int(ctx.config["refine"]["steps"])
+    scen = default_scenarios()
+    if ctx.quick:
+        scen = {k: scen[k] for k in ("forearm", "step load")}
+    res = table7(p, key=jr.PRNGKey(ctx.config["run"]["seed"]), n_particles=int(ps["n_particles"]),
+                 n_iters=n_iters, refine_steps=steps, scenarios=scen,
+                 stepper_scenarios=("forearm",) if ctx.quick else None)
+    ctx.results["table7"] = {"rows": res.rows, "tuning": res.tuning, "weights": res.weights,
+                             "paper": PAPER_TABLE7}
+    for plant in res.traces:
+        ctx.figures[f"fig11_{plant}"] = plot_fig11(res.traces, plant)
+    tun = [[name, v["fitness"], v["evaluations"]] for name, v in res.tuning.items()]
+    rows = []
+    for r in res.rows:
+        st = r["settling s"]
+        rows.append([r["plant"], r["scenario"], r["controller"], r["ISE"], r["weighted sum"],
+                     r["overshoot %"], "not settled" if not math.isfinite(st) else st,
+                     r["effort N^2 s"], r["peak force N"]])
+    best = {k: v["fitness"] for k, v in res.tuning.items()}
+    checks = [
+        ("PSO-LQR (paper) vs LQR (identity), same parametrisation",
+         best["PSO-LQR (paper)"] <= best["LQR (identity)"]),
+        ("PSO-LQR (log-diag) vs LQR (Bryson), same parametrisation",
+         best["PSO-LQR (log-diag)"] <= best["LQR (Bryson)"]),
+        ("PSO + gradient vs PSO-LQR (log-diag)",
+         best["PSO + gradient"] <= best["PSO-LQR (log-diag)"]),
+    ]
+    text = (
+        "Paper (Table 7, units not stated): LQR ISE 1539.6, weighted sum 352.79; LQR-PSO ISE "
+        "1695.3, weighted sum 355.07 - the tuned controller is *worse* on both, yet called "
+        "better (NOTES item 15). seajax cannot reproduce those numbers (the paper states no "
+        "cost, units or scenario); it reproduces the comparison on the benchmark task of "
+        "`PSO_LQR_TASK.md` (20 mm set point, forearm load, LQI, NOTES items 14 and 16).\n\n"
+        "**Tuning** (task cost: sampled ISE + 1e-9 effort, s m^2; fitness evaluations):\n\n"
+        + md_table(["controller", "task cost", "evaluations"], tun)
+        + "\n\n**Tuned is never worse than the default of its own search space:**\n\n"
+        + md_table(["check", "holds"], [[c, "yes" if ok else "**NO**"] for c, ok in checks])
+        + "\n\n**Evaluation** under each disturbance scenario. Weighted sum: 0.4 ISE + 0.2 "
+        "overshoot + 0.2 settling time + 0.2 effort, each normalised by LQR (Bryson) in the "
+        "same plant and scenario (which scores 1; a response that never settles counts as "
+        "settling at the horizon). On the stepper plant the same weights design the gain on "
+        "the torque-mode linearisation and the motor force saturates at the drive's stall "
+        "force: gains tuned on the unconstrained linear model with a tiny effort weight "
+        "saturate the real drive, which the table shows.\n\n"
+        + md_table(["plant", "scenario", "controller", "ISE (m^2 s)", "weighted sum",
+                    "overshoot %", "settling (s)", "effort (N^2 s)", "peak force (N)"], rows)
+        + "".join(f"\n\n![Fig. 11 {pl}](figures/fig11_{pl}.png)" for pl in res.traces)
+    )
+    ctx.results["table7"]["checks"] = {c: bool(ok) for c, ok in checks}
+    ctx.sections.append(("LQR vs PSO-LQR (Table 7, Fig. 11)", text))
+
+
+def stage_robust(ctx: Context) -> None:
+    """Robust tuning over patients against nominal tuning, on held-out patients."""
+    import jax.random as jr
+
+    from .._tune.robust import tune_robust
+
+    p = params_from_config(ctx.config)
+    rb = ctx.config["robust"]
+    quick = ctx.quick
+    out = {}
+    rows = []
+    for mode in ("worst",) if quick else ("mean", "worst"):
+        res = tune_robust(
+            p, key=jr.PRNGKey(ctx.config["run"]["seed"] + 1), mode=mode,
+            n_train=4 if quick else int(rb["n_patients"]),
+            n_holdout=4 if quick else int(rb["n_holdout"]),
+            n_particles=10 if quick else 20, n_iters=20 if quick else 100,
+            body_mass=(rb["body_mass_min"], rb["body_mass_max"]),
+            forearm_fraction=rb["forearm_fraction"],
+        )  # fmt: skip
+        hn, hr = np.asarray(res.holdout_nominal), np.asarray(res.holdout_robust)
+        out[mode] = {"holdout_nominal": hn.tolist(), "holdout_robust": hr.tolist(),
+                     "train_nominal": float(res.train_nominal),
+                     "train_robust": float(res.train_robust)}
+        rows.append([mode, float(res.train_nominal), float(res.train_robust), hn.mean(),
+                     hr.mean(), hn.max(), hr.max()])
+    ctx.results["robust"] = out
+    text = (
+        f"Patients: body mass uniform in {rb['body_mass_min']:.0f}-{rb['body_mass_max']:.0f} kg, "
+        f"forearm {100 * rb['forearm_fraction']:.1f} % of it, elbow sweep 30 -> 150 deg in "
+        "1-2.5 s (the 1 s horizon sees its start). Nominal: tuned for the paper's 2.1 kg "
+        "forearm. Robust: tuned on the mean or the worst case over a training batch "
+        "(vmapped). Both log-diagonal PSO with the same budget; scored on held-out "
+        "patients (task cost, s m^2).\n\n"
+        + md_table(["objective", "train: nominal", "train: robust", "held-out mean: nominal",
+                    "held-out mean: robust", "held-out worst: nominal", "held-out worst: robust"],
+                   rows)
+    )
+    ctx.sections.append(("Robust tuning over patients (beyond the paper)", text))
+
+
 STAGES: list[tuple[str, Callable[[Context], None]]] = [
     ("plant", stage_plant),
     ("motion trials", stage_trials),
+    ("identification", stage_ident),
+    ("controllability", stage_controllability),
+    ("LQR vs PSO-LQR", stage_table7),
+    ("robust tuning", stage_robust),
 ]
 
 

@@ -1,0 +1,316 @@
+"""Cell sources of the notebooks (built and executed by `_build.py`)."""
+
+SETUP = '''
+import os
+import time
+
+import seajax  # first: sets the XLA scheduler flag before JAX starts its backend
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import matplotlib.pyplot as plt
+
+jax.config.update("jax_enable_x64", True)
+QUICK = os.environ.get("SEAJAX_QUICK") == "1"  # CI runs every notebook in quick mode
+print("seajax", seajax.__version__, "| jax", jax.__version__, "| quick mode:", QUICK)
+'''
+
+NB01 = [
+    ("md", """
+# 01 - The paper reproduced, step by step
+
+*Modeling and Control of a Novel Design of Series Elastic Actuator for Upper Limb
+Rehabilitation*: plant -> motion trials -> identification -> controllability -> LQR ->
+PSO -> gradient refinement -> evaluation. `seajax reproduce` runs the same steps and
+writes a report; here each step is shown with the library calls behind it.
+Set `SEAJAX_QUICK=1` for reduced sizes.
+"""),
+    ("code", SETUP),
+    ("md", """
+## 1. The plant (Eqs. 12-20)
+
+`SEAParams` holds every physical number in SI units; each field's docstring names its
+source (a paper table, or a datasheet assumption where the paper is silent or
+contradicts itself, NOTES items 4-9). The linear model uses Eq. 12's passive damping
+sign (NOTES item 1) and keeps the load column of `B` (item 2).
+"""),
+    ("code", """
+params = seajax.SEAParams()
+A, B = seajax.linear_model(params)
+print(np.array2string(np.asarray(A), precision=4))
+print("eigenvalues:", np.round(np.linalg.eigvals(np.asarray(A)), 3))
+"""),
+    ("md", """
+## 2. Motion trials (Table 2, Fig. 6)
+
+The four trials (50/100 N/mm x 150/350 rpm) on the stepper model, open-loop
+microstepping against the forearm load, in one `jax.vmap` call.
+"""),
+    ("code", """
+trials = seajax.motion_trials(params, n_samples=101 if QUICK else 501)
+fig, ax = plt.subplots(figsize=(6, 3.5))
+for i in range(4):
+    ax.plot(trials.ts, 1e3 * trials.stroke[i],
+            label=f"{trials.stiffness[i] / 1e3:.0f} N/mm, {trials.speed_rpm[i]:.0f} rpm")
+ax.set_xlabel("time (s)"); ax.set_ylabel("stroke (mm)"); ax.legend(); plt.show()
+print("stroke at 1 s (mm):", np.round(1e3 * np.asarray(trials.final_stroke), 2))
+"""),
+    ("md", """
+## 3. Identification (Table 6, Figs. 7, 8, 10)
+
+A simulated experiment on the stepper model (inputs: commanded motor speed and PWM duty;
+outputs: carriage and output velocities; NOTES item 10), identified three ways:
+subspace state space with a noise model, ARMAX by the prediction-error method, and the
+2-15-2 network trained by Levenberg-Marquardt.
+"""),
+    ("code", """
+from seajax import ident
+from seajax.ident._paper import paper_figures, paper_table6
+
+t6 = paper_table6(key=jr.PRNGKey(0), params=params, n_samples=1500 if QUICK else 4000,
+                  nn_epochs=100 if QUICK else 3000)
+print(t6.to_markdown())
+figs = paper_figures(t6)
+figs["fig7"]
+"""),
+    ("md", "## 4. Controllability (Eq. 26)"),
+    ("code", """
+rep = seajax.sea_controllability(params)
+print("rank", int(rep.rank), "of 4; condition number %.3g" % float(rep.condition))
+"""),
+    ("md", """
+## 5. LQR, PSO and the paper's Table 7
+
+The benchmark task (`PSO_LQR_TASK.md`): LQI on the end-effector position, a 20 mm set
+point under the forearm load. With `Q = qI`, `R = r I` the gain depends only on `q/r`
+(NOTES item 14): the swarm searches a ridge.
+"""),
+    ("code", """
+from seajax._tune.task import pso_lqr_task
+
+task = pso_lqr_task(params)
+for q, r in [(1.0, 1.0), (1.0, 100.0), (100.0, 1.0), (3.0, 10.0), (30.0, 100.0)]:
+    print(f"(q, r_w) = ({q:5.1f}, {r:5.1f})  fitness = {float(task.fitness(jnp.array([q, r]))):.5e}")
+res = seajax.pso(task.fitness_batch, *task.bounds, key=jr.PRNGKey(0), n_particles=10,
+                 n_iters=100 if QUICK else 1000, vectorized=True)
+print("PSO best", np.asarray(res.best_position), "fitness %.5e" % float(res.best_fitness),
+      "q/r = %.3f" % float(res.best_position[0] / res.best_position[1]))
+"""),
+    ("code", """
+from seajax._tune.table7 import plot_fig11, table7
+
+t7 = table7(params, key=jr.PRNGKey(0), n_iters=100 if QUICK else 1000,
+            refine_steps=30 if QUICK else 200, plants=("linear",))
+for name, v in t7.tuning.items():
+    print(f"{name:22s} task cost {v['fitness']:.4e}   evaluations {v['evaluations']}")
+plot_fig11(t7.traces, "linear")
+"""),
+    ("md", """
+The tuned controllers are never worse than the default of their own search space on the
+cost they were tuned for - the paper's Table 7 shows the opposite (NOTES item 15). The
+full comparison, on the stepper plant too and under every disturbance scenario, is in the
+report written by `seajax reproduce`.
+"""),
+]
+
+NB02 = [
+    ("md", """
+# 02 - Gradient tuning of the LQR weights
+
+Gradients flow through the Riccati solution (implicit differentiation: one adjoint
+Lyapunov solve, not an unrolled iteration) and through the closed loop: the exact
+Stein-sum cost of the sampled linear loop, or the diffrax simulation. Here: check the
+gradient against finite differences, then refine the weights with optax from Bryson's
+rule and from the PSO's best.
+"""),
+    ("code", SETUP),
+    ("code", """
+from seajax._tune.refine import refine_lqr
+from seajax._tune.task import bryson_log_weights, pso_lqr_task
+
+task = pso_lqr_task(parametrisation="log_diag")   # log10 of diag(Q) and of R / 1e-6
+p0 = bryson_log_weights(task)
+f = jax.jit(task.fitness)
+g = jax.jit(jax.grad(task.fitness))(p0)
+h = 1e-5
+fd = np.array([(f(p0.at[i].add(h)) - f(p0.at[i].add(-h))) / (2 * h) for i in range(p0.size)])
+print("Bryson start, cost %.4e" % float(f(p0)))
+print("grad (implicit):   ", np.array2string(np.asarray(g), precision=4))
+print("finite differences:", np.array2string(fd, precision=4))
+"""),
+    ("code", """
+steps = 40 if QUICK else 300
+p_b, res_b = refine_lqr(task, p0, max_steps=steps)
+pso_res = seajax.pso(task.fitness_batch, *task.bounds, key=jr.PRNGKey(0), n_particles=10,
+                     n_iters=50 if QUICK else 500, vectorized=True)
+p_p, res_p = refine_lqr(task, pso_res.best_position, max_steps=steps)
+fig, ax = plt.subplots(figsize=(6, 3.5))
+for lab, r in [("from Bryson's rule", res_b), ("from the PSO best", res_p)]:
+    hst = np.asarray(r.history); ax.semilogy(hst[np.isfinite(hst)], label=lab)
+ax.axhline(float(pso_res.best_fitness), color="k", ls="--", lw=0.8, label="PSO best")
+ax.set_xlabel("optax step"); ax.set_ylabel("task cost (s m^2)"); ax.legend(); plt.show()
+print("PSO: %.4e after %d evaluations" % (float(pso_res.best_fitness), int(pso_res.n_evaluations)))
+print("Bryson + gradient: %.4e after %d evaluations" % (float(res_b.cost), int(res_b.n_evaluations)))
+print("PSO + gradient: %.4e" % float(res_p.cost))
+"""),
+    ("md", """
+## Through the diffrax closed loop
+
+The same weights, differentiated through the diffrax simulation of the closed loop
+(`seajax.closed_loop(..., method="diffrax")`) - the general path, which also runs the
+nonlinear stepper plant. Its gradient agrees with the exact path's.
+"""),
+    ("code", """
+ts = jnp.linspace(0.0, 0.3 if QUICK else 1.0, 151 if QUICK else 501)
+scen = seajax.Scenario(reference=seajax.StepReference(amplitude=0.02),
+                       disturbances=(seajax.ForearmLoad(),))
+params = seajax.SEAParams()
+
+def ise(logw, method):
+    Q, R = jnp.diag(10.0 ** logw[:5]), jnp.diag(10.0 ** logw[5:]) * 1e-6
+    ctrl = seajax.sea_lqr(params, Q, R, throw=False)
+    cl = seajax.closed_loop(params, ctrl, scen, ts, method=method)
+    return jnp.trapezoid(cl.error ** 2, ts)
+
+g_exact = jax.grad(ise)(p0, "exact")
+g_dfx = jax.grad(ise)(p0, "diffrax")
+print("exact  :", np.array2string(np.asarray(g_exact), precision=5))
+print("diffrax:", np.array2string(np.asarray(g_dfx), precision=5))
+"""),
+]
+
+NB03 = [
+    ("md", """
+# 03 - Vmapped PSO sweeps and design-space exploration
+
+The swarm, the LQR and the closed-loop cost are pure JAX, so whole sweeps are one
+compiled call: a PSO per spring stiffness, the motor speed against the stroke, robust
+tuning over patients, and the whole design pipeline for a batch of actuators.
+"""),
+    ("code", SETUP),
+    ("md", "## Stiffness x weights: one PSO per stiffness, all in one `vmap`"),
+    ("code", """
+from seajax._tune.task import pso_lqr_task
+
+ks = jnp.linspace(10e3, 200e3, 6 if QUICK else 24)           # N/m per spring (10-200 N/mm)
+
+def tuned_cost(k, key):
+    task = pso_lqr_task(seajax.SEAParams(k=k), parametrisation="log_diag")
+    r = seajax.pso(task.fitness_batch, *task.bounds, key=key, n_particles=10,
+                   n_iters=30 if QUICK else 200, vectorized=True)
+    return r.best_fitness, r.best_position
+
+t0 = time.perf_counter()
+costs, pos = jax.jit(jax.vmap(tuned_cost))(ks, jr.split(jr.PRNGKey(0), ks.shape[0]))
+print("%d swarms in %.1f s (compile included)" % (ks.shape[0], time.perf_counter() - t0))
+plt.figure(figsize=(6, 3.5)); plt.semilogy(ks / 1e3, costs, "o-")
+plt.xlabel("spring stiffness (N/mm)"); plt.ylabel("tuned task cost (s m^2)"); plt.show()
+"""),
+    ("md", "## Motor speed x stiffness: the stroke of the stepper actuator"),
+    ("code", """
+speeds = [100.0, 200.0, 350.0] if QUICK else [100.0, 150.0, 250.0, 350.0, 450.0]
+grid = [(k, s) for k in (50e3, 100e3) for s in speeds]
+tr = seajax.motion_trials(seajax.SEAParams(), trials=grid, n_samples=51, duration=0.5)
+for (k, s), st in zip(grid, np.asarray(tr.final_stroke)):
+    print(f"k = {k / 1e3:5.0f} N/mm, {s:5.0f} rpm -> stroke at 0.5 s {1e3 * st:6.2f} mm")
+"""),
+    ("md", "## Robust tuning over patients (body mass 40-120 kg, slow movements)"),
+    ("code", """
+from seajax._tune.robust import tune_robust
+
+rob = tune_robust(key=jr.PRNGKey(1), mode="worst", n_train=4 if QUICK else 32,
+                  n_holdout=4 if QUICK else 32, n_particles=10,
+                  n_iters=20 if QUICK else 100)
+hn, hr = np.asarray(rob.holdout_nominal), np.asarray(rob.holdout_robust)
+print("held-out patients: nominal tuning mean %.3e worst %.3e" % (hn.mean(), hn.max()))
+print("                   robust tuning  mean %.3e worst %.3e" % (hr.mean(), hr.max()))
+"""),
+    ("md", """
+## The whole pipeline for a batch of designs
+
+`design_pipeline` runs plant -> identification data -> fixed-order identification ->
+LQR -> PSO -> evaluation for one `SEAParams`; `jax.vmap` batches it. Below: a batch of
+designs in one compiled call against the same designs one by one.
+"""),
+    ("code", """
+from seajax._tune.pipeline import design_pipeline
+
+n = 8 if QUICK else 64
+designs = jax.vmap(lambda k, m: seajax.SEAParams(k=k, m1=m))(
+    jnp.linspace(20e3, 150e3, n), jnp.linspace(0.15, 0.3, n))
+keys = jr.split(jr.PRNGKey(2), n)
+run = jax.jit(jax.vmap(lambda p, key: design_pipeline(p, key=key, n_iters=20 if QUICK else 100)))
+one = jax.jit(lambda p, key: design_pipeline(p, key=key, n_iters=20 if QUICK else 100))
+jax.block_until_ready(run(designs, keys))
+jax.block_until_ready(one(jax.tree_util.tree_map(lambda x: x[0], designs), keys[0]))
+t0 = time.perf_counter(); out = jax.block_until_ready(run(designs, keys)); t_batch = time.perf_counter() - t0
+t0 = time.perf_counter()
+for i in range(n):
+    jax.block_until_ready(one(jax.tree_util.tree_map(lambda x: x[i], designs), keys[i]))
+t_loop = time.perf_counter() - t0
+print(f"batch of {n}: {1e3 * t_batch / n:.1f} ms per design; one by one: {1e3 * t_loop / n:.1f} ms per design")
+print("model error (rel.):", np.array2string(np.asarray(out.model_error)[:8], precision=2))
+print("cost on the true plant / oracle:", np.array2string(np.asarray(out.cost_true / out.cost_oracle)[:8], precision=4))
+"""),
+]
+
+NB04 = [
+    ("md", """
+# 04 - Identification on measured data
+
+Two real records from the nonlinear system identification benchmarks (shipped in
+`seajax/data/`, attribution in its README): EMPS, a ball-screw positioning drive under a
+known PD position controller, and the cascaded tanks with overflow. Each is split
+70/15/15 in time order and scored on the held-back last 15 %.
+"""),
+    ("code", SETUP),
+    ("code", """
+from seajax import ident
+
+tanks = ident.load_cascaded_tanks()
+tr, va, te = ident.split(tanks)
+arx = ident.arx(tr, na=4, nb=4, detrend=True)
+c_arx = ident.compare(arx, te, horizon=None, init_samples=15)
+print("cascaded tanks, linear ARX(4,4) free run: RMSE %.3f V, fit %.1f %%"
+      % (float(c_arx.scores.rmse[0]), float(c_arx.scores.fit[0])))
+"""),
+    ("code", """
+fit = ident.nn(tr, va, structure="narx", na=2, nb=2, hidden=15, epochs=100 if QUICK else 1000,
+               key=jr.PRNGKey(0))
+c_nn = ident.compare(fit.model, te, horizon=None, init_samples=15)
+print("cascaded tanks, NARX network free run: RMSE %.3f V, fit %.1f %%"
+      % (float(c_nn.scores.rmse[0]), float(c_nn.scores.fit[0])))
+print("published (validation record): linear ARX ~0.69 V, polynomial NARX ~0.41 V, GRU ~0.40 V")
+fig, ax = plt.subplots(figsize=(7, 3))
+ax.plot(np.asarray(te.y)[:, 0], "k", lw=1, label="measured")
+ax.plot(np.asarray(c_arx.yhat)[:, 0], label="ARX")
+ax.plot(np.asarray(c_nn.yhat)[:, 0], label="NARX net")
+ax.set_xlabel("sample (4 s)"); ax.set_ylabel("level (V)"); ax.legend(); plt.show()
+"""),
+    ("md", """
+## EMPS: the drive runs in closed loop
+
+Position drifts in open-loop simulation, so the identified model is judged in closed
+loop with the known PD controller, and on 100-step (100 ms) prediction.
+"""),
+    ("code", """
+emps = ident.load_emps()
+tr, va, te = ident.split(emps.data)
+m = ident.n4sid(tr, 4, detrend=True)
+qg = emps.qg[tr.n_samples + va.n_samples:]
+q, vir = ident.closed_loop_pd(m, qg, kp=emps.kp, kv=emps.kv, q0=float(te.y[0, 0]))
+y = np.asarray(te.y)[:, 0]
+print("EMPS, subspace model in closed loop with the PD controller: fit %.2f %%, RMSE %.2e m"
+      % (float(ident.fit_percent(y, q)), float(ident.rmse(y, q))))
+c = ident.compare(m, te, horizon=100, init_samples=50)
+print("EMPS, 100-step prediction: fit %.2f %%" % float(c.scores.fit[0]))
+"""),
+]
+
+NOTEBOOKS = {
+    "01_paper_reproduced": NB01,
+    "02_gradient_tuning": NB02,
+    "03_pso_sweeps": NB03,
+    "04_measured_identification": NB04,
+}

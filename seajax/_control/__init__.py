@@ -1,0 +1,1 @@
+"""Control: Riccati solvers, LQR/LQI, structure checks, the closed loop, cost measures."""

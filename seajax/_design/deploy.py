@@ -1,0 +1,561 @@
+r"""A deployable discrete-time LQG controller for the SEA: design, simulate, export.
+
+Design at a sample time $\Delta t$ (ZOH, `seajax.c2d`) on the torque-mode linearisation:
+
+- regulator: `dlqr` on $x_{k+1} = A_d x_k + B_d u_k$ augmented with the integrator
+  $\xi_{k+1} = \xi_k + \Delta t\,(C_i \hat x_{k|k} - r_k)$ (the same forward-Euler
+  integrator the step function runs), weights $Q\Delta t$, $R\Delta t$ (the rectangle
+  rule of the continuous cost, so the gains tend to the continuous ones as
+  $\Delta t \to 0$); or reference feed-forward, $k_r = N_u + K N_x$ (NOTES item 16);
+- estimator: `dlqe` with the process noise discretised exactly (Van Loan,
+  $Q_d = \int_0^{\Delta t} e^{As} G Q_N G^T e^{A^T s} ds$) and $R_d = R_N/\Delta t$.
+
+The controller step (one sample, what `DiscreteController.step`, the JSON and the C
+header all implement, identically):
+
+$$\hat x_{k|k} = \hat x_{k|k-1} + M(y_k - C\hat x_{k|k-1}),\quad
+  v_k = -K[\hat x_{k|k};\ \xi_k] + k_r r_k,\quad u_k = \mathrm{clip}(v_k, \pm u_{max})$$
+$$\xi_{k+1} = \xi_k + \Delta t\,(C_i\hat x_{k|k} - r_k)\ \text{(frozen while } |v_k| > u_{max}),
+  \hat x_{k+1|k} = A_d \hat x_{k|k} + B_d u_k .$$
+
+`discrete_closed_loop` runs it against (a) its own discrete design model ("seajax's own
+discrete closed loop"), (b) the continuous linear plant between samples (sample and
+hold; diffrax, or the exact recurrence at a finer rate), (c) the stepper plant in torque
+mode (diffrax). `export_json` (atomic) and `export_c_header` write it out.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import expm
+from jaxtyping import Array, Float
+
+from .._control.closed_loop import TRACKED_OUTPUT, ClosedLoopResult, Scenario
+from .._control.lqr import LQRResult, dlqr, reference_feedforward
+from .._params import SEAParams
+from .._plant.discretize import c2d
+from .._plant.linear import linear_model, output_matrices
+from .._plant.stepper import stall_force
+from .observer import DEFAULT_PROCESS_NOISE, DEFAULT_SENSOR_NOISE, LQEResult, dlqe
+from .safety import SafetyLimits
+
+__all__ = [
+    "DiscreteController",
+    "discretize_lqg",
+    "DiscreteLoopResult",
+    "discrete_closed_loop",
+    "controller_to_dict",
+    "controller_from_dict",
+    "export_json",
+    "load_json",
+    "c_header",
+    "export_c_header",
+    "FORMAT",
+]
+
+FORMAT = "seajax.discrete_lqg/1"
+_LIMIT_NAMES = ("max_interaction_force", "max_deflection", "min_bandwidth", "max_bandwidth",
+                "stroke_min",
+                "stroke_max", "max_speed", "max_force", "max_voltage")  # fmt: skip
+
+
+def _f(x):
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+class DiscreteController(eqx.Module):
+    r"""A discrete LQG controller ready to deploy (module doc for the step equations).
+
+    **Fields:** `dt` (s), `Ad` `(4, 4)`, `Bd` `(4, 1)` (the design model, ZOH), `C`
+    `(n_y, 4)` sensors (m), `M` `(4, n_y)` measurement-update gain, `K` `(1, 4 + n_i)`
+    (N/m, N s/m, N/(m s)), `k_r` `(1,)` (N/m), `C_int` `(n_i, 4)`, `u_max` (N, force
+    limit), `limits` (resolved `SafetyLimits`), `regulator`/`estimator` (the designs,
+    or `None` after a JSON round trip).
+    """
+
+    dt: Float[Array, ""]
+    Ad: Float[Array, "4 4"]
+    Bd: Float[Array, "4 1"]
+    C: Float[Array, "n_y 4"]
+    M: Float[Array, "4 n_y"]
+    K: Float[Array, "1 n_s"]
+    k_r: Float[Array, " 1"]
+    C_int: Float[Array, "n_i 4"]
+    u_max: Float[Array, ""]
+    limits: SafetyLimits
+    regulator: LQRResult | None = None
+    estimator: LQEResult | None = None
+
+    @property
+    def n_i(self) -> int:
+        return self.C_int.shape[0]
+
+    @property
+    def n_y(self) -> int:
+        return self.C.shape[0]
+
+    def initial_state(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
+        """Controller state `[xhat (4), xi (n_i)]`, estimate `xhat0` (default zero)."""
+        xh = jnp.zeros(4, self.Ad.dtype) if xhat0 is None else _f(xhat0)
+        return jnp.concatenate([xh, jnp.zeros(self.n_i, self.Ad.dtype)])
+
+    def step(self, state, y, r):
+        """One sample: `(state, y (m), r (m)) -> (new state, u (N), v (N, before saturation))`."""
+        xh, xi = state[:4], state[4:]
+        xp = xh + self.M @ (y - self.C @ xh)
+        v = -self.K @ jnp.concatenate([xp, xi]) + self.k_r * r
+        u = jnp.clip(v, -self.u_max, self.u_max)
+        sat = jnp.abs(v[0]) > self.u_max
+        xi_n = xi + jnp.where(sat, 0.0, self.dt * (self.C_int @ xp - r))
+        xh_n = self.Ad @ xp + self.Bd @ u
+        return jnp.concatenate([xh_n, xi_n]), u[0], v[0]
+
+
+def _noise_discretisation(A, GQG, dt):
+    n = A.shape[0]
+    Mv = jnp.block([[-A, GQG], [jnp.zeros((n, n), A.dtype), A.T]]) * dt
+    F = expm(Mv)
+    Qd = F[n:, n:].T @ F[:n, n:]
+    return 0.5 * (Qd + Qd.T)
+
+
+def discretize_lqg(
+    params: SEAParams,
+    Q: Float[Array, "n_s n_s"],
+    R: Float[Array, "1 1"],
+    *,
+    dt: float,
+    QN: Float[Array, "2 2"] | None = None,
+    RN: Float[Array, "n_y n_y"] | None = None,
+    sensors: str = "deflection",
+    tracking: str = "integral",
+    include_rotor: bool = True,
+    force_limit: float | str = "stall",
+    limits: SafetyLimits | None = None,
+    throw: bool = True,
+) -> DiscreteController:
+    r"""Design the deployable discrete LQG (module doc) at sample time `dt` (s).
+
+    `Q` `(5, 5)` for `tracking="integral"` (state `[x1, v1, x2, v2, xi]`), `(4, 4)` for
+    `"feedforward"`; `R` `(1, 1)`; `QN` (N^2 s), `RN` (m^2 s) continuous intensities as
+    in `sea_lqg` (defaults `DEFAULT_PROCESS_NOISE`, `DEFAULT_SENSOR_NOISE`).
+    `force_limit`: N or `"stall"` (`stall_force(params)`). `limits`: the safety envelope
+    to export (default `SafetyLimits()`, resolved against `params`).
+    """
+    dt_f = float(dt)
+    if not dt_f > 0:
+        raise ValueError(f"`dt` must be > 0 s; got {dt!r}")
+    if tracking not in ("integral", "feedforward"):
+        raise ValueError(f"`tracking` must be 'integral' or 'feedforward'; got {tracking!r}")
+    C, _ = output_matrices(sensors)
+    lm = linear_model(params, include_rotor=include_rotor)
+    A, Bu = lm.A, lm.B_control
+    Ad, Bd, _ = c2d(A, Bu, dt_f)
+    Ci = TRACKED_OUTPUT.astype(A.dtype)
+    Q = _f(Q)
+    R = jnp.atleast_2d(_f(R))
+    if tracking == "integral":
+        if Q.shape != (5, 5):
+            raise ValueError(f"`Q` must have shape (5, 5) for tracking='integral'; got {Q.shape}")
+        Aa = jnp.block([[Ad, jnp.zeros((4, 1), A.dtype)], [dt_f * Ci, jnp.eye(1, dtype=A.dtype)]])
+        Ba = jnp.concatenate([Bd, jnp.zeros((1, 1), A.dtype)], axis=0)
+        reg = dlqr(Aa, Ba, Q * dt_f, R * dt_f, throw=throw)
+        k_r = jnp.zeros(1, A.dtype)
+        C_int = Ci
+    else:
+        if Q.shape != (4, 4):
+            raise ValueError(
+                f"`Q` must have shape (4, 4) for tracking='feedforward'; got {Q.shape}"
+            )
+        reg = dlqr(Ad, Bd, Q * dt_f, R * dt_f, throw=throw)
+        Nx, Nu = reference_feedforward(Ad, Bd, Ci, discrete=True)
+        k_r = (Nu + reg.K @ Nx)[:, 0]
+        C_int = jnp.zeros((0, 4), A.dtype)
+    QN = jnp.diag(_f(DEFAULT_PROCESS_NOISE)) if QN is None else jnp.atleast_2d(_f(QN))
+    if RN is None:
+        if sensors != "deflection":
+            raise ValueError(
+                f"`RN` is required for sensors={sensors!r} (defaults exist for 'deflection')"
+            )
+        RN = jnp.diag(_f(DEFAULT_SENSOR_NOISE))
+    RN = jnp.atleast_2d(_f(RN))
+    G = lm.B
+    if QN.shape != (G.shape[1], G.shape[1]):
+        raise ValueError(f"`QN` must have shape (2, 2); got {QN.shape}")
+    Qd = _noise_discretisation(A, G @ QN @ G.T, dt_f)
+    est = dlqe(Ad, jnp.eye(4, dtype=A.dtype), C, Qd, RN / dt_f, throw=throw)
+    if isinstance(force_limit, str):
+        if force_limit != "stall":
+            raise ValueError(f"`force_limit` must be a number or 'stall'; got {force_limit!r}")
+        u_max = stall_force(params)
+    else:
+        u_max = _f(force_limit)
+    lim = (SafetyLimits() if limits is None else limits).resolve(params)
+    return DiscreteController(
+        dt=_f(dt_f), Ad=Ad, Bd=Bd, C=C, M=est.M, K=reg.K, k_r=k_r, C_int=C_int,
+        u_max=_f(u_max), limits=lim, regulator=reg, estimator=est,
+    )  # fmt: skip
+
+
+class DiscreteLoopResult(eqx.Module):
+    """`discrete_closed_loop` output, on the sample grid: `loop` (a `ClosedLoopResult`:
+    plant state, held force `u`, reference, load), controller states `xc` `(n+1, 4+n_i)`,
+    the command before saturation `u_command` (N) and the measurements `y` (m)."""
+
+    loop: ClosedLoopResult
+    xc: Float[Array, "times n_c"]
+    u_command: Float[Array, " times"]
+    y: Float[Array, "times n_y"]
+
+
+def _load(scenario, t):
+    d = jnp.zeros_like(t)
+    for dist in scenario.disturbances:
+        d = d + dist(t)
+    return d
+
+
+def _held_field(t, x, args):
+    from .._plant.stepper import stepper_field
+
+    params, u, scenario, model, include_rotor = args
+    w = jnp.stack([u, _load(scenario, t)])
+    if model == "linear":
+        lm = linear_model(params, include_rotor=include_rotor)
+        return lm.A @ x + lm.B @ w
+    return stepper_field(t, x, w, params, drive="torque")
+
+
+def discrete_closed_loop(
+    params: SEAParams,
+    controller: DiscreteController,
+    scenario: Scenario,
+    n_steps: int,
+    *,
+    model: str = "design",
+    method: str = "diffrax",
+    substeps: int = 20,
+    include_rotor: bool = True,
+    x0: Float[Array, " n_state"] | None = None,
+    sensor_noise: Float[Array, "times n_y"] | None = None,
+    rtol: float = 1e-10,
+    atol: float = 1e-13,
+) -> DiscreteLoopResult:
+    r"""Run the discrete controller for `n_steps` samples, $t_k = k\,\Delta t$.
+
+    - `model="design"`: seajax's own discrete loop, the exact ZOH recurrence of the linear
+      plant `linear_model(params, include_rotor)` with `u` and the load held over each
+      sample ($F_{load}$ sampled at $t_k$).
+    - `model="linear"`: the continuous linear plant between samples with `u` held and the
+      true continuous load $F_{load}(t)$: `method="diffrax"` (the one adapter, per sample)
+      or `"exact"` (ZOH recurrence at the finer step $\Delta t$/`substeps`, load sampled
+      there).
+    - `model="stepper"`: the stepper plant in torque mode between samples (diffrax).
+
+    Measurements $y_k = C x_k + v_k$ (`sensor_noise` `(n_steps+1, n_y)`, m). Returns a
+    `DiscreteLoopResult` on the samples (the last sample's `u` is computed but not applied).
+    """
+    if model not in ("design", "linear", "stepper"):
+        raise ValueError(f"`model` must be 'design', 'linear' or 'stepper'; got {model!r}")
+    if method not in ("diffrax", "exact"):
+        raise ValueError(f"`method` must be 'diffrax' or 'exact'; got {method!r}")
+    if not isinstance(n_steps, int | np.integer) or n_steps < 1:
+        raise ValueError(f"`n_steps` must be a positive int; got {n_steps!r}")
+    if not isinstance(substeps, int | np.integer) or substeps < 1:
+        raise ValueError(f"`substeps` must be a positive int; got {substeps!r}")
+    from .._plant.simulate import integrate
+    from .._plant.stepper import stepper_initial_state, stepper_mechanical
+
+    dt = controller.dt
+    ts = jnp.arange(n_steps + 1) * dt
+    ny = controller.n_y
+    V = jnp.zeros((n_steps + 1, ny), ts.dtype) if sensor_noise is None else _f(sensor_noise)
+    if V.shape != (n_steps + 1, ny):
+        raise ValueError(f"`sensor_noise` must have shape ({n_steps + 1}, {ny}); got {V.shape}")
+    r = jax.vmap(scenario.reference)(ts)
+    d = jax.vmap(lambda t: _load(scenario, t))(ts)
+    lm = linear_model(params, include_rotor=include_rotor)
+    if model == "stepper":
+        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
+        mech = lambda z: stepper_mechanical(z, params)  # noqa: E731
+    else:
+        z0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
+        mech = lambda z: z  # noqa: E731
+    if model == "design":
+        Ad_p, Bd_p, _ = c2d(lm.A, lm.B, dt)
+    elif method == "exact" and model == "linear":
+        Adf, Bdf, _ = c2d(lm.A, lm.B, dt / substeps)
+    elif method == "exact":
+        raise ValueError("`method='exact'` needs model='linear' or 'design'")
+
+    def advance(z, u, k):
+        t0 = ts[k]
+        if model == "design":
+            return Ad_p @ z + Bd_p @ jnp.stack([u, d[k]])
+        if method == "exact":
+
+            def sub(zz, j):
+                tj = t0 + j * dt / substeps
+                return Adf @ zz + Bdf @ jnp.stack([u, _load(scenario, tj)]), None
+
+            z1, _ = jax.lax.scan(sub, z, jnp.arange(substeps))
+            return z1
+        seg = jnp.stack([t0, t0 + dt])
+        return integrate(_held_field, z, seg, (params, u, scenario, model, include_rotor),
+                         rtol=rtol, atol=atol)[-1]  # fmt: skip
+
+    def body(carry, k):
+        z, xc = carry
+        y = controller.C @ mech(z) + V[k]
+        xc_n, u, v = controller.step(xc, y, r[k])
+        z_n = advance(z, u, k)
+        return (z_n, xc_n), (z, xc, u, v, y)
+
+    xc0 = controller.initial_state()
+    (zN, xcN), (Z, XC, U, Vc, Y) = jax.lax.scan(body, (z0, xc0), jnp.arange(n_steps))
+    yN = controller.C @ mech(zN) + V[n_steps]
+    _, uN, vN = controller.step(xcN, yN, r[n_steps])
+    Z = jnp.concatenate([Z, zN[None]])
+    XC = jnp.concatenate([XC, xcN[None]])
+    U = jnp.concatenate([U, uN[None]])
+    Vc = jnp.concatenate([Vc, vN[None]])
+    Y = jnp.concatenate([Y, yN[None]])
+    X = jax.vmap(mech)(Z)
+    defl = X[:, 0] - X[:, 2]
+    loop = ClosedLoopResult(
+        ts=ts, x=X, xi=XC[:, 4:], u=U, r=r, d=d, deflection=defl,
+        interaction_force=4 * params.k * defl + 2 * params.c1 * (X[:, 1] - X[:, 3]), state=Z,
+    )  # fmt: skip
+    return DiscreteLoopResult(loop=loop, xc=XC, u_command=Vc, y=Y)
+
+
+# --------------------------------------------------------------------------------------
+# export
+# --------------------------------------------------------------------------------------
+
+
+def _tolist(x):
+    return np.asarray(x, dtype=float).tolist()
+
+
+def controller_to_dict(controller: DiscreteController, *, metadata: dict | None = None) -> dict:
+    """The controller as a JSON-able dict (format `FORMAT`; SI units, row-major matrices)."""
+    lim = controller.limits
+    return {
+        "format": FORMAT,
+        "description": (
+            "Discrete LQG for the seajax SEA. Per sample: xp = xhat + M (y - C xhat); "
+            "v = -K [xp; xi] + k_r r; u = clip(v, -u_max, u_max); if |v| <= u_max: "
+            "xi += dt (C_int xp - r); xhat = Ad xp + Bd u."
+        ),
+        "units": {
+            "dt": "s",
+            "y": "m",
+            "r": "m",
+            "u": "N",
+            "xhat": "[m, m/s, m, m/s]",
+            "xi": "m s",
+        },  # fmt: skip
+        "state_names": ["x1", "v1", "x2", "v2"],
+        "sensor_names": ["x1 (motor encoder)", "x1 - x2 (spring deflection)"]
+        if controller.n_y == 2
+        else [f"y{i}" for i in range(controller.n_y)],
+        "anti_windup": "integrator frozen while the command saturates",
+        "n_x": 4,
+        "n_y": controller.n_y,
+        "n_i": controller.n_i,
+        "dt": float(controller.dt),
+        "Ad": _tolist(controller.Ad),
+        "Bd": _tolist(controller.Bd),
+        "C": _tolist(controller.C),
+        "M": _tolist(controller.M),
+        "K": _tolist(controller.K),
+        "k_r": _tolist(controller.k_r),
+        "C_int": _tolist(controller.C_int),
+        "u_max": float(controller.u_max),
+        "limits": {n: float(np.asarray(getattr(lim, n))) for n in _LIMIT_NAMES},
+        "metadata": {} if metadata is None else metadata,
+    }
+
+
+def controller_from_dict(data: dict) -> DiscreteController:
+    """Rebuild a `DiscreteController` from `controller_to_dict` output."""
+    if data.get("format") != FORMAT:
+        raise ValueError(f"`data['format']` must be {FORMAT!r}; got {data.get('format')!r}")
+    a = lambda k: _f(np.asarray(data[k], dtype=float))  # noqa: E731
+    ni = int(data["n_i"])
+    C_int = a("C_int").reshape(ni, 4)
+    return DiscreteController(
+        dt=_f(data["dt"]), Ad=a("Ad"), Bd=a("Bd").reshape(4, 1), C=a("C"), M=a("M"),
+        K=a("K").reshape(1, 4 + ni), k_r=a("k_r").reshape(1), C_int=C_int,
+        u_max=_f(data["u_max"]), limits=SafetyLimits(**data["limits"]),
+    )  # fmt: skip
+
+
+def _atomic_write(path: Path, text: str) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def export_json(controller: DiscreteController, path, *, metadata: dict | None = None) -> Path:
+    """Write the controller as JSON atomically (temporary file in the same folder, fsync,
+    `os.replace`), so a reader never sees a half-written file. Returns the path."""
+    text = json.dumps(controller_to_dict(controller, metadata=metadata), indent=2)
+    return _atomic_write(Path(path), text + "\n")
+
+
+def load_json(path) -> DiscreteController:
+    """Read a controller written by `export_json`."""
+    return controller_from_dict(json.loads(Path(path).read_text()))
+
+
+def _c(x) -> str:
+    return repr(float(x)) if np.isfinite(x) else ("HUGE_VAL" if x > 0 else "-HUGE_VAL")
+
+
+def _c_mat(M) -> str:
+    M = np.asarray(M, dtype=float)
+    rows = ["{" + ", ".join(f"{v:.17g}" for v in row) + "}" for row in M]
+    return "{\n    " + ",\n    ".join(rows) + "\n}"
+
+
+def _c_vec(v) -> str:
+    v = np.asarray(v, dtype=float).ravel()
+    return "{" + ", ".join(f"{x:.17g}" for x in v) + "}"
+
+
+def c_header(
+    controller: DiscreteController, *, prefix: str = "SEAJAX", guard: str | None = None
+) -> str:
+    r"""The controller as a self-contained C99 header (text).
+
+    `#define`s for the sizes, the sample time and the safety limits; `static const
+    double` arrays for the matrices; a state struct and two `static inline` functions:
+    `<prefix>_init(state)` and `<prefix>_step(state, y, r)` returning the force command
+    `u` (N) from the measurements `y` (m) and the reference `r` (m), the same step as
+    `DiscreteController.step`. `prefix` must be a C identifier (upper case).
+    """
+    if not (prefix.isidentifier() and prefix.upper() == prefix):
+        raise ValueError(f"`prefix` must be an upper-case C identifier; got {prefix!r}")
+    P, p = prefix, prefix.lower()
+    g = guard or f"{P}_CONTROLLER_H"
+    ny, ni = controller.n_y, controller.n_i
+    lim = controller.limits
+    K = np.asarray(controller.K, dtype=float).ravel()
+    ci = np.asarray(controller.C_int, dtype=float).reshape(ni, 4) if ni else np.zeros((1, 4))
+    limit_lines = []
+    for name, unit in (("max_interaction_force", "N"), ("max_deflection", "m"),
+                       ("min_bandwidth", "Hz"), ("max_bandwidth", "Hz"),
+                       ("stroke_min", "m"), ("stroke_max", "m"),
+                       ("max_speed", "rad/s"), ("max_force", "N"),
+                       ("max_voltage", "V")):  # fmt: skip
+        limit_lines.append(
+            f"#define {P}_LIMIT_{name.upper()} ({_c(np.asarray(getattr(lim, name)))}) /* {unit} */"
+        )
+    limits = "\n".join(limit_lines)
+    return f"""/*
+ * {p}_controller.h: discrete LQG controller of the seajax series elastic actuator.
+ * Generated by seajax (format {FORMAT}); do not edit by hand, re-export instead.
+ *
+ * Sensors y[0] = x1 (motor encoder, m), y[1] = x1 - x2 (spring deflection, m) for the
+ * default sensor set; reference r = desired output position x2 (m); output u = screw
+ * force command (N). Call {p}_step once per sample period {P}_DT (s).
+ *
+ * Per sample:  xp = xhat + M (y - C xhat)
+ *              v  = -K [xp; xi] + KR r,   u = clip(v, -U_MAX, U_MAX)
+ *              xi = xi + DT (CI xp - r)   (skipped while |v| > U_MAX: anti-windup)
+ *              xhat = AD xp + BD u
+ */
+#ifndef {g}
+#define {g}
+
+#define {P}_NX 4
+#define {P}_NY {ny}
+#define {P}_NI {ni}
+#define {P}_NS ({P}_NX + {P}_NI)
+#define {P}_DT ({float(controller.dt)!r}) /* s */
+#define {P}_U_MAX ({float(controller.u_max)!r}) /* N, force command limit */
+{limits}
+
+static const double {P}_AD[{P}_NX][{P}_NX] = {_c_mat(controller.Ad)};
+static const double {P}_BD[{P}_NX] = {_c_vec(controller.Bd)};
+static const double {P}_C[{P}_NY][{P}_NX] = {_c_mat(controller.C)};
+static const double {P}_M[{P}_NX][{P}_NY] = {_c_mat(controller.M)};
+static const double {P}_K[{P}_NS] = {_c_vec(K)};
+static const double {P}_KR = {float(np.asarray(controller.k_r)[0]):.17g};
+static const double {P}_CI[{P}_NI > 0 ? {P}_NI : 1][{P}_NX] = {_c_mat(ci)};
+
+/* Controller state: the predicted estimate xhat (m, m/s) and the integrator xi (m s). */
+typedef struct {{
+    double xhat[{P}_NX];
+    double xi[{P}_NI > 0 ? {P}_NI : 1];
+}} {p}_state;
+
+/* Zero the estimate and the integrator (actuator at rest at the origin). */
+static inline void {p}_init({p}_state *s)
+{{
+    int i;
+    for (i = 0; i < {P}_NX; ++i) s->xhat[i] = 0.0;
+    for (i = 0; i < ({P}_NI > 0 ? {P}_NI : 1); ++i) s->xi[i] = 0.0;
+}}
+
+/* One controller sample: measurements y[{P}_NY] (m) and reference r (m) in, force
+ * command u (N) out, saturated at +-{P}_U_MAX; updates *s for the next sample. */
+static inline double {p}_step({p}_state *s, const double y[{P}_NY], double r)
+{{
+    double xp[{P}_NX], innov[{P}_NY], v = 0.0, u;
+    int i, j;
+    for (i = 0; i < {P}_NY; ++i) {{
+        innov[i] = y[i];
+        for (j = 0; j < {P}_NX; ++j) innov[i] -= {P}_C[i][j] * s->xhat[j];
+    }}
+    for (i = 0; i < {P}_NX; ++i) {{
+        xp[i] = s->xhat[i];
+        for (j = 0; j < {P}_NY; ++j) xp[i] += {P}_M[i][j] * innov[j];
+    }}
+    for (i = 0; i < {P}_NX; ++i) v -= {P}_K[i] * xp[i];
+    for (i = 0; i < {P}_NI; ++i) v -= {P}_K[{P}_NX + i] * s->xi[i];
+    v += {P}_KR * r;
+    u = v > {P}_U_MAX ? {P}_U_MAX : (v < -{P}_U_MAX ? -{P}_U_MAX : v);
+    if (v <= {P}_U_MAX && v >= -{P}_U_MAX) {{
+        for (i = 0; i < {P}_NI; ++i) {{
+            double e = -r;
+            for (j = 0; j < {P}_NX; ++j) e += {P}_CI[i][j] * xp[j];
+            s->xi[i] += {P}_DT * e;
+        }}
+    }}
+    for (i = 0; i < {P}_NX; ++i) {{
+        double acc = {P}_BD[i] * u;
+        for (j = 0; j < {P}_NX; ++j) acc += {P}_AD[i][j] * xp[j];
+        s->xhat[i] = acc;
+    }}
+    return u;
+}}
+
+#endif /* {g} */
+"""
+
+
+def export_c_header(controller: DiscreteController, path, *, prefix: str = "SEAJAX") -> Path:
+    """Write `c_header(controller, prefix=prefix)` atomically to `path`; returns the path."""
+    return _atomic_write(Path(path), c_header(controller, prefix=prefix))

@@ -1,0 +1,466 @@
+r"""Kalman filters and LQG control of the SEA from the sensors a test bench really has.
+
+Only the motor encoder ($x_1 = \rho\theta$) and the spring deflection ($x_1 - x_2$) are
+measured (`output_matrices("deflection")`); the velocities are estimated. The Kalman
+gain (`lqe`, python-control's convention) solves the dual CARE with `seajax.care`:
+
+$$A P + P A^T - (P C^T + G N) R_N^{-1} (C P + N^T G^T) + G Q_N G^T = 0,\qquad
+  L = (P C^T + G N) R_N^{-1}$$
+
+and the LQG controller combines it with the LQ(I) state feedback of `sea_lqr`
+(separation principle):
+
+$$\dot{\hat x} = A\hat x + B_u u + L(y - C\hat x),\quad
+  u = \mathrm{sat}(-K_x\hat x - K_i\xi + k_r r),\quad \dot\xi = C_i\hat x - r .$$
+
+`lqg_closed_loop` evaluates it on the linear plant (exact first-order-hold recurrence or
+diffrax) and on the nonlinear stepper plant in torque mode (through the one diffrax
+adapter, `seajax._plant.simulate.integrate`).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Complex, Float
+
+from .._control.closed_loop import ClosedLoopResult, Scenario, StateFeedback, sea_lqr
+from .._control.riccati import RiccatiSolution, care, dare
+from .._params import SEAParams
+from .._plant.discretize import c2d
+from .._plant.linear import linear_model, output_matrices
+from .._plant.signals import SampledInput
+from .safety import _hurwitz
+
+__all__ = [
+    "LQEResult",
+    "lqe",
+    "dlqe",
+    "LQGController",
+    "sea_lqg",
+    "LQGClosedLoopResult",
+    "lqg_closed_loop",
+    "lqg_matrices",
+    "DEFAULT_SENSOR_NOISE",
+    "DEFAULT_PROCESS_NOISE",
+]
+
+# Default noise intensities of the LQG design, continuous time. The paper has no sensors.
+# They are *tuning* values, not a sensor model: an encoder of 1 um sigma sampled at 1 kHz
+# would be 1e-15 m^2 s and give estimator poles near 9000 rad/s, faster than a 1 kHz
+# controller can run. These put the estimator poles at about 130-800 rad/s (20-130 Hz),
+# at and below the spring resonance and well under the 1 kHz Nyquist rate (3140 rad/s).
+# Sensor intensities, m^2 s: encoder x1, deflection x1 - x2.
+DEFAULT_SENSOR_NOISE = (1e-9, 1e-9)
+# Process noise, N^2 s: force noise on the carriage (detent torque, friction) and on the
+# output (the patient's unmodelled forces), entering through G = [B_u, B_d].
+DEFAULT_PROCESS_NOISE = (0.01, 1.0)
+
+
+def _f(x):
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+class LQEResult(eqx.Module):
+    r"""Result of `lqe`/`dlqe`; unpacks as `L, P, E` like python-control.
+
+    **Fields:** `L` `(n_x, n_y)` estimator gain, `P` `(n_x, n_x)` error covariance,
+    `M` `(n_x, n_y)` the filter (measurement-update) gain $P C^T (C P C^T + R_N)^{-1}$
+    (discrete only; `L` for continuous), `A_err` the error dynamics (`A - L C`),
+    `solution` (`RiccatiSolution` of the dual problem, with the traced status),
+    `discrete` (static).
+    """
+
+    L: Float[Array, "n_x n_y"]
+    P: Float[Array, "n_x n_x"]
+    M: Float[Array, "n_x n_y"]
+    A_err: Float[Array, "n_x n_x"]
+    solution: RiccatiSolution
+    discrete: bool = eqx.field(static=True, default=False)
+
+    @property
+    def E(self) -> Complex[Array, "... n_x"]:
+        """Eigenvalues of the estimator error dynamics `A - L C` (lazy, CPU)."""
+        try:
+            return np.linalg.eigvals(np.asarray(self.A_err))
+        except Exception:  # traced
+            return jnp.linalg.eigvals(self.A_err)
+
+    def __iter__(self):
+        return iter((self.L, self.P, self.E))
+
+    @property
+    def ok(self) -> Bool[Array, "..."]:
+        return self.solution.ok
+
+
+def _check(A, G, C, QN, RN):
+    A = _f(A)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"`A` must be square (n_x, n_x); got shape {A.shape}")
+    n = A.shape[0]
+    G = jnp.atleast_2d(_f(G))
+    if G.ndim != 2 or G.shape[0] != n:
+        raise ValueError(f"`G` must have shape (n_x, n_w) = ({n}, n_w); got {G.shape}")
+    C = jnp.atleast_2d(_f(C))
+    if C.ndim != 2 or C.shape[1] != n:
+        raise ValueError(f"`C` must have shape (n_y, n_x) = (n_y, {n}); got {C.shape}")
+    QN = jnp.atleast_2d(_f(QN))
+    if QN.shape != (G.shape[1], G.shape[1]):
+        raise ValueError(f"`QN` must have shape ({G.shape[1]}, {G.shape[1]}); got {QN.shape}")
+    RN = jnp.atleast_2d(_f(RN))
+    if RN.shape != (C.shape[0], C.shape[0]):
+        raise ValueError(f"`RN` must have shape ({C.shape[0]}, {C.shape[0]}); got {RN.shape}")
+    return A, G, C, QN, RN
+
+
+def lqe(
+    A: Float[Array, "n_x n_x"],
+    G: Float[Array, "n_x n_w"],
+    C: Float[Array, "n_y n_x"],
+    QN: Float[Array, "n_w n_w"],
+    RN: Float[Array, "n_y n_y"],
+    NN: Float[Array, "n_w n_y"] | None = None,
+    *,
+    newton_steps: int = 3,
+    throw: bool = True,
+) -> LQEResult:
+    r"""Continuous Kalman(-Bucy) estimator gain, python-control's `lqe(A, G, C, QN, RN, [NN])`.
+
+    Plant $\dot x = Ax + Bu + Gw$, $y = Cx + v$, $E[ww^T] = Q_N$, $E[vv^T] = R_N$,
+    $E[wv^T] = N_N$ (intensities). Solves the dual CARE (module doc) with
+    `care(A^T, C^T, G Q_N G^T, R_N, G N_N)`: $P$ is its solution and $L = K^T$.
+    jit/vmap/grad pass through (implicit differentiation of `care`). `newton_steps`
+    Newton-Kleinman polishing steps after the sign iteration (default 3: estimation
+    problems with sensor intensities near 1e-9 m^2 s are badly scaled, and the sign
+    iteration alone stalls near a 1e-2 relative residual on the SEA).
+
+    **Returns:** `LQEResult` (`L, P, E = lqe(...)`; `E` the eigenvalues of `A - L C`).
+    **Raises** (with `throw=True`): as `care`, e.g. `(C, A)` not detectable.
+    """
+    A, G, C, QN, RN = _check(A, G, C, QN, RN)
+    S = None if NN is None else G @ jnp.atleast_2d(_f(NN))
+    sol = care(A.T, C.T, G @ QN @ G.T, RN, S, newton_steps=newton_steps, throw=False)
+    L = sol.K.T
+    A_err = A - L @ C
+    # `care` certifies stability from the sign iterate; after Newton polishing of a badly
+    # scaled problem that certificate can fail although X is right, so the error
+    # dynamics are certified here directly (Lyapunov test, `_hurwitz`).
+    sol = eqx.tree_at(lambda s: s.stable, sol, _hurwitz(A_err) & jnp.all(jnp.isfinite(A_err)))
+    if throw:
+        _raise_if_failed(sol, "lqe")
+    return LQEResult(L=L, P=sol.X, M=L, A_err=A_err, solution=sol, discrete=False)
+
+
+def dlqe(
+    A: Float[Array, "n_x n_x"],
+    G: Float[Array, "n_x n_w"],
+    C: Float[Array, "n_y n_x"],
+    QN: Float[Array, "n_w n_w"],
+    RN: Float[Array, "n_y n_y"],
+    *,
+    throw: bool = True,
+) -> LQEResult:
+    r"""Discrete Kalman filter gains, python-control's `dlqe(A, G, C, QN, RN)`.
+
+    Plant $x_{k+1} = Ax_k + Bu_k + Gw_k$, $y_k = Cx_k + v_k$ (covariances $Q_N$, $R_N$).
+    $P$ (the a-priori error covariance) solves the DARE of `dare(A^T, C^T, G Q_N G^T, R_N)`;
+    `L` $= A P C^T (C P C^T + R_N)^{-1}$ is the predictor gain that python-control returns
+    ($\hat x_{k+1} = A\hat x_k + Bu_k + L(y_k - C\hat x_k)$), `M` $= P C^T(CPC^T+R_N)^{-1}$
+    the filter gain of the measurement update ($L = A M$). `E`: eigenvalues of `A - L C`.
+    """
+    A, G, C, QN, RN = _check(A, G, C, QN, RN)
+    sol = dare(A.T, C.T, G @ QN @ G.T, RN, throw=False)
+    if throw:
+        _raise_if_failed(sol, "dlqe")
+    P = sol.X
+    L = sol.K.T
+    M = P @ C.T @ jnp.linalg.inv(C @ P @ C.T + RN)
+    return LQEResult(L=L, P=P, M=M, A_err=A - L @ C, solution=sol, discrete=True)
+
+
+def _raise_if_failed(sol: RiccatiSolution, name: str) -> None:
+    try:
+        flags = {
+            k: bool(np.asarray(getattr(sol, k))) for k in ("converged", "stable", "r_positive")
+        }
+        res = float(np.asarray(sol.residual))
+    except Exception:  # traced: raise at run time instead
+        eqx.error_if(
+            sol.X,
+            ~sol.ok,
+            f"{name}: the dual Riccati solve failed (use throw=False and read `.ok`)",
+        )
+        return
+    if not all(flags.values()) or not bool(np.asarray(sol.ok)):
+        what = (
+            "`RN` is not positive definite"
+            if not flags["r_positive"]
+            else (
+                "the error dynamics A - L C are not stable: (C, A) not detectable, or (A, G) "
+                "has an undisturbed mode on the imaginary axis"
+                if not flags["stable"]
+                else "no convergence"
+            )
+        )
+        raise RuntimeError(
+            f"{name}: estimator design failed: {what} ({flags}, relative residual={res:.3g})"
+        )
+
+
+class LQGController(eqx.Module):
+    r"""Observer-based LQ(I) controller (module doc): state feedback on the estimate.
+
+    **Fields:** `feedback` (`StateFeedback`: `K`, `k_r`, `C_int`), `A` `(4, 4)` and `B_u`
+    `(4, 1)` the observer's design model, `C` `(n_y, 4)` the sensors, `L` `(4, n_y)` the
+    Kalman gain, `estimator` (`LQEResult`). Units: SI (m, m/s, N).
+    """
+
+    feedback: StateFeedback
+    A: Float[Array, "4 4"]
+    B_u: Float[Array, "4 1"]
+    C: Float[Array, "n_y 4"]
+    L: Float[Array, "4 n_y"]
+    estimator: LQEResult | None = None
+
+    @property
+    def K(self):
+        return self.feedback.K
+
+    @property
+    def n_i(self) -> int:
+        return self.feedback.n_i
+
+    def command(self, xhat, xi, r):
+        """Force command before saturation, N: $-K[\\hat x; \\xi] + k_r r$."""
+        return self.feedback(xhat, xi, r)
+
+    def observer_rhs(self, xhat, u, y):
+        r"""$\dot{\hat x} = A\hat x + B_u u + L(y - C\hat x)$."""
+        return self.A @ xhat + self.B_u @ u + self.L @ (y - self.C @ xhat)
+
+
+def sea_lqg(
+    params: SEAParams,
+    Q: Float[Array, "n_s n_s"],
+    R: Float[Array, "1 1"],
+    *,
+    QN: Float[Array, "2 2"] | None = None,
+    RN: Float[Array, "n_y n_y"] | None = None,
+    sensors: str = "deflection",
+    tracking: str = "integral",
+    include_rotor: bool = True,
+    throw: bool = True,
+) -> LQGController:
+    r"""LQG design for the SEA: `sea_lqr` state feedback plus a Kalman filter (`lqe`).
+
+    Process noise enters through $G = [B_u, B_d]$ (force noise on the carriage and on the
+    output, N), intensities `QN` (N^2 s, default `DEFAULT_PROCESS_NOISE`); sensor noise
+    intensities `RN` (m^2 s, default `DEFAULT_SENSOR_NOISE` for `"deflection"`).
+    `sensors`: a name of `output_matrices` (`"deflection"`: encoder `x1` and spring
+    deflection `x1 - x2`, the realistic set). `include_rotor=True` designs on the
+    torque-mode linearisation (the model that matches the stepper plant).
+    """
+    C, _ = output_matrices(sensors)
+    lm = linear_model(params, include_rotor=include_rotor)
+    fb = sea_lqr(params, Q, R, tracking=tracking, include_rotor=include_rotor, throw=throw)
+    G = lm.B
+    QN = jnp.diag(_f(DEFAULT_PROCESS_NOISE)) if QN is None else QN
+    if RN is None:
+        if sensors != "deflection":
+            raise ValueError(
+                f"`RN` is required for sensors={sensors!r} (defaults exist for 'deflection')"
+            )
+        RN = jnp.diag(_f(DEFAULT_SENSOR_NOISE))
+    est = lqe(lm.A, G, C, QN, RN, throw=throw)
+    return LQGController(feedback=fb, A=lm.A, B_u=lm.B_control, C=C, L=est.L, estimator=est)
+
+
+def lqg_matrices(
+    A: Float[Array, "4 4"],
+    B_u: Float[Array, "4 1"],
+    B_d: Float[Array, "4 1"],
+    ctrl: LQGController,
+) -> tuple[Array, Array]:
+    r"""Linear closed loop of plant `(A, B_u, B_d)` and `ctrl`: $\dot s = A_{cl}s + B_w w$.
+
+    State $s = [x; \xi; \hat x]$ (4 + n_i + 4), inputs $w = [r, F_{load}, v]$ ($v$ the
+    `n_y` sensor noise samples, m). No saturation.
+    """
+    n, ni, ny = 4, ctrl.n_i, ctrl.C.shape[0]
+    K = ctrl.feedback.K
+    Kx, Ki = K[:, :n], K[:, n:]
+    kr = ctrl.feedback.k_r[:, None]
+    Ci = ctrl.feedback.C_int
+    dt = A.dtype
+    Z = lambda r, c: jnp.zeros((r, c), dt)  # noqa: E731
+    Acl = jnp.block([
+        [A, -B_u @ Ki, -B_u @ Kx],
+        [Z(ni, n), Z(ni, ni), Ci],
+        [ctrl.L @ ctrl.C, -ctrl.B_u @ Ki, ctrl.A - ctrl.B_u @ Kx - ctrl.L @ ctrl.C],
+    ])  # fmt: skip
+    br = jnp.concatenate([B_u @ kr, -jnp.ones((ni, 1), dt), ctrl.B_u @ kr], axis=0)
+    bd = jnp.concatenate([B_d, Z(ni + n, 1)], axis=0)
+    bv = jnp.concatenate([Z(n + ni, ny), ctrl.L], axis=0)
+    return Acl, jnp.concatenate([br, bd, bv], axis=1)
+
+
+class LQGClosedLoopResult(eqx.Module):
+    """`lqg_closed_loop` output: the loop (a `ClosedLoopResult`), the estimate `xhat`
+    `(times, 4)` (m, m/s), the force command before saturation `u_command` (N), and the
+    measurements `y` `(times, n_y)` (m)."""
+
+    loop: ClosedLoopResult
+    xhat: Float[Array, "times 4"]
+    u_command: Float[Array, " times"]
+    y: Float[Array, "times n_y"]
+
+    @property
+    def estimation_error(self):
+        """`xhat - x`, m and m/s."""
+        return self.xhat - self.loop.x
+
+
+def _sat(u, limit):
+    return u if limit is None else jnp.clip(u, -limit, limit)
+
+
+def _lqg_linear_field(t, s, args):
+    A, B, ctrl, sig, limit = args
+    n, ni = 4, ctrl.n_i
+    w = sig(t)
+    x, xi, xh = s[:n], s[n : n + ni], s[n + ni :]
+    u = _sat(ctrl.command(xh, xi, w[0]), limit)
+    y = ctrl.C @ x + w[2:]
+    dx = A @ x + B @ jnp.concatenate([u, w[1:2]])
+    return jnp.concatenate([dx, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
+
+
+def _lqg_stepper_field(t, s, args):
+    from .._plant.stepper import stepper_field, stepper_mechanical
+
+    params, ctrl, sig, limit = args
+    ni = ctrl.n_i
+    w = sig(t)
+    z, xi, xh = s[:7], s[7 : 7 + ni], s[7 + ni :]
+    mech = stepper_mechanical(z, params)
+    u = _sat(ctrl.command(xh, xi, w[0]), limit)
+    y = ctrl.C @ mech + w[2:]
+    dz = stepper_field(t, z, jnp.concatenate([u, w[1:2]]), params, drive="torque")
+    return jnp.concatenate([dz, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
+
+
+def lqg_closed_loop(
+    params: SEAParams,
+    controller: LQGController,
+    scenario: Scenario,
+    ts: Float[Array, " times"],
+    *,
+    model: str = "linear",
+    method: str = "auto",
+    force_limit: float | str | None = None,
+    include_rotor: bool = True,
+    x0: Float[Array, " n_state"] | None = None,
+    xhat0: Float[Array, " 4"] | None = None,
+    sensor_noise: Float[Array, "times n_y"] | None = None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_steps: int = 200_000,
+) -> LQGClosedLoopResult:
+    r"""Simulate the SEA under an LQG controller (observer in the loop).
+
+    **Arguments:** as `seajax.closed_loop` (`model` `"linear"`/`"stepper"`, `method`
+    `"exact"` (linear, no saturation: exact FOH recurrence of `lqg_matrices`), `"diffrax"`
+    or `"auto"`), plus `xhat0` the initial estimate (default zero) and `sensor_noise`
+    samples `(len(ts), n_y)` in m added to the measurements (linearly interpolated).
+    The scenario's state noise is not used (the LQG sees only its sensors). On the
+    stepper the force limit defaults to the stall force. `include_rotor`: the linear
+    plant's model (default `True`, the torque-mode linearisation).
+
+    **Returns:** `LQGClosedLoopResult`.
+    """
+    if model not in ("linear", "stepper"):
+        raise ValueError(f"`model` must be 'linear' or 'stepper'; got {model!r}")
+    if method not in ("auto", "exact", "diffrax"):
+        raise ValueError(f"`method` must be 'auto', 'exact' or 'diffrax'; got {method!r}")
+    ts = _f(ts)
+    if ts.ndim != 1 or ts.shape[0] < 2:
+        raise ValueError(f"`ts` must be a 1-D array of at least 2 times; got shape {ts.shape}")
+    if model == "stepper" and force_limit is None:
+        force_limit = "stall"
+    if isinstance(force_limit, str):
+        if force_limit != "stall":
+            raise ValueError(
+                f"`force_limit` must be a number, 'stall' or None; got {force_limit!r}"
+            )
+        from .._plant.stepper import stall_force
+
+        limit = stall_force(params)
+    else:
+        limit = None if force_limit is None else _f(force_limit)
+    if method == "auto":
+        method = "exact" if (model == "linear" and limit is None) else "diffrax"
+    if method == "exact" and (model != "linear" or limit is not None):
+        raise ValueError(
+            "`method='exact'` needs model='linear' and force_limit=None; got "
+            f"model={model!r}, force_limit={force_limit!r}"
+        )
+    ny, ni = controller.C.shape[0], controller.n_i
+    W = scenario.sample(ts)[:, :2]
+    V = jnp.zeros((ts.shape[0], ny), ts.dtype) if sensor_noise is None else _f(sensor_noise)
+    if V.shape != (ts.shape[0], ny):
+        raise ValueError(f"`sensor_noise` must have shape ({ts.shape[0]}, {ny}); got {V.shape}")
+    W = jnp.concatenate([W, V], axis=1)
+    xh0 = jnp.zeros(4, ts.dtype) if xhat0 is None else _f(xhat0)
+    if xh0.shape != (4,):
+        raise ValueError(f"`xhat0` must have shape (4,); got {xh0.shape}")
+    sig = SampledInput(ts, W, hold="foh")
+    from .._plant.simulate import integrate
+
+    if model == "linear":
+        lm = linear_model(params, include_rotor=include_rotor)
+        x0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
+        if x0.shape != (4,):
+            raise ValueError(f"`x0` must have shape (4,) for model='linear'; got {x0.shape}")
+        s0 = jnp.concatenate([x0, jnp.zeros(ni, ts.dtype), xh0])
+        if method == "exact":
+            Acl, Bw = lqg_matrices(lm.A, lm.B_control, lm.B_disturbance, controller)
+            Ad, B0, B1 = c2d(Acl, Bw, ts[1] - ts[0], method="foh")
+
+            def step(s, ww):
+                sn = Ad @ s + B0 @ ww[0] + B1 @ ww[1]
+                return sn, sn
+
+            _, ss = jax.lax.scan(step, s0, (W[:-1], W[1:]))
+            S = jnp.concatenate([s0[None], ss], axis=0)
+        else:
+            S = integrate(_lqg_linear_field, s0, ts, (lm.A, lm.B, controller, sig, limit),
+                          rtol=rtol, atol=atol, max_steps=max_steps)  # fmt: skip
+        X = S[:, :4]
+        state = X
+    else:
+        from .._plant.stepper import stepper_initial_state, stepper_mechanical
+
+        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
+        if z0.shape != (7,):
+            raise ValueError(f"`x0` must have shape (7,) for model='stepper'; got {z0.shape}")
+        s0 = jnp.concatenate([z0, jnp.zeros(ni, ts.dtype), xh0])
+        S = integrate(_lqg_stepper_field, s0, ts, (params, controller, sig, limit),
+                      rtol=rtol, atol=atol, max_steps=max_steps)  # fmt: skip
+        state = S[:, :7]
+        X = stepper_mechanical(state, params)
+    nx = S.shape[1] - 4 - ni
+    XI = S[:, nx : nx + ni]
+    XH = S[:, nx + ni :]
+    ucmd = jax.vmap(controller.command)(XH, XI, W[:, 0])[:, 0]
+    u = _sat(ucmd, limit)
+    defl = X[:, 0] - X[:, 2]
+    loop = ClosedLoopResult(
+        ts=ts, x=X, xi=XI, u=u, r=W[:, 0], d=W[:, 1], deflection=defl,
+        interaction_force=4 * params.k * defl + 2 * params.c1 * (X[:, 1] - X[:, 3]),
+        state=state,
+    )  # fmt: skip
+    Y = X @ controller.C.T + V
+    return LQGClosedLoopResult(loop=loop, xhat=XH, u_command=ucmd, y=Y)

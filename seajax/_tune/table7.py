@@ -1,0 +1,236 @@
+r"""Table 7 and Fig. 11 reproduced: default LQR against PSO-tuned LQRs, under disturbances.
+
+Controllers (all LQI on the end-effector position, designed on the paper's linear model;
+NOTES items 3, 14, 16):
+
+- `"LQR (Bryson)"`: the default, Bryson's rule (`bryson_log_weights`).
+- `"LQR (identity)"`: $Q = I$, $R = 10^{-6}$, the default inside the paper's own
+  parametrisation (the particle (1, 1) of the benchmark task). A tuned controller is
+  compared with the default *of its own search space*: the paper's $Q = qI$ family cannot
+  represent Bryson's weights, so PSO-LQR (paper) can be worse than Bryson while being
+  better than the identity default (NOTES item 15).
+- `"PSO-LQR (paper)"`: the paper's configuration, Table 5: 10 particles, 1000
+  iterations, $(q, r_w) \in [1, 100]^2$, $Q = qI$, $R = r_w 10^{-6}$, the benchmark cost.
+- `"PSO-LQR (log-diag)"`: the improved parametrisation, $\log_{10}$ of the diagonal of
+  `Q` and `R`, same budget.
+- `"PSO + gradient"`: the log-diag PSO best refined by gradients through the Riccati
+  solution and the exact closed-loop cost (optax).
+
+Each is evaluated under the scenarios of `default_scenarios` on the linear plant (exact
+path) and on the stepper plant in torque mode (diffrax; the controller designed with the
+same weights on the torque-mode linearisation `include_rotor=True`, the motor force
+limited at the drive's stall force). Measures: ISE, the weighted sum (normalised by the
+default LQR in the same scenario and plant, so the default scores 1), overshoot, settling
+time, effort, peak interaction force.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+from jaxtyping import PRNGKeyArray
+
+from .._control.closed_loop import (
+    ForearmLoad,
+    Scenario,
+    SensorNoise,
+    StepLoad,
+    StepReference,
+    StrokeReference,
+    closed_loop,
+    sea_lqr,
+)
+from .._control.measures import cost_measures, weighted_sum
+from .._params import SEAParams
+from .pso import pso
+from .task import bryson_log_weights, pso_lqr_task
+
+__all__ = ["default_scenarios", "Table7", "table7", "PAPER_TABLE7"]
+
+# The paper's Table 7 (its units are not stated).
+PAPER_TABLE7 = {"LQR": {"ISE": 1539.6, "weighted sum": 352.79},
+                "LQR-PSO": {"ISE": 1695.3, "weighted sum": 355.07}}
+
+
+def default_scenarios(*, key: PRNGKeyArray | None = None) -> dict[str, Scenario]:
+    """The disturbance scenarios of the control issue, each with a 20 mm set point.
+
+    - `"forearm"`: the benchmark: forearm load while the elbow sweeps 30 -> 150 deg in 1 s.
+    - `"step load"`: a 10 N step load on the output at 0.5 s.
+    - `"sensor noise"`: the forearm scenario with white noise on the measured state
+      (0.05 mm on positions, 5 mm/s on velocities).
+    - `"elbow stroke"`: a 20 mm minimum-jerk stroke over 0.5 s (an elbow movement) under
+      the forearm load of a minimum-jerk flexion.
+    """
+    key = jr.PRNGKey(0) if key is None else key
+    ref = StepReference(amplitude=0.02)
+    forearm = ForearmLoad()
+    return {
+        "forearm": Scenario(reference=ref, disturbances=(forearm,)),
+        "step load": Scenario(reference=ref, disturbances=(StepLoad(magnitude=10.0, t_step=0.5),)),
+        "sensor noise": Scenario(
+            reference=ref, disturbances=(forearm,),
+            noise=SensorNoise(std=jnp.array([5e-5, 5e-3, 5e-5, 5e-3]), key=key),
+        ),
+        "elbow stroke": Scenario(
+            reference=StrokeReference(end=0.02, duration=0.5),
+            disturbances=(ForearmLoad(profile="min_jerk"),),
+        ),
+    }  # fmt: skip
+
+
+class Table7(eqx.Module):
+    """Result of `table7`: the controllers, how they were tuned, and every measure.
+
+    `rows`: a list of dicts, one per (plant, scenario, controller), with the measures;
+    `tuning`: per controller the task fitness it reached and its fitness evaluations;
+    `weights`: per controller `(Q diagonal, R)`; `traces`: per plant, the forearm-scenario
+    responses (for Fig. 11).
+    """
+
+    rows: list
+    tuning: dict
+    weights: dict
+    traces: dict
+
+
+@eqx.filter_jit
+def _evaluate(params, controllers, scenario, ts, plant):
+    """Closed loops and measures of a stack of controllers, vmapped, one compile."""
+
+    def one(ctrl):
+        if plant == "linear":
+            cl = closed_loop(params, ctrl, scenario, ts, model="linear")
+        else:
+            cl = closed_loop(params, ctrl, scenario, ts, model="stepper", rtol=1e-6, atol=1e-9)
+        return cl, cost_measures(cl)
+
+    return jax.vmap(one)(controllers)
+
+
+def _controller_weights(task, p):
+    Q, R = task.weights(jnp.asarray(p))
+    return Q, R
+
+
+def table7(
+    params: SEAParams | None = None,
+    *,
+    key: PRNGKeyArray,
+    n_particles: int = 10,
+    n_iters: int = 1000,
+    refine_steps: int = 200,
+    plants: tuple[str, ...] = ("linear", "stepper"),
+    scenarios: dict[str, Scenario] | None = None,
+    stepper_scenarios: tuple[str, ...] | None = None,
+    horizon: float = 1.0,
+    dt: float = 1e-3,
+    stepper_dt: float = 2e-3,
+) -> Table7:
+    """Tune the four controllers and evaluate them (see the module docstring).
+
+    `stepper_scenarios` limits the (slower) stepper evaluations to some scenarios
+    (default: all); `stepper_dt` is its output grid (s).
+    """
+    from .refine import refine_lqr
+
+    params = SEAParams() if params is None else params
+    scenarios = default_scenarios() if scenarios is None else scenarios
+    k1, k2 = jr.split(key)
+    paper = pso_lqr_task(params, horizon=horizon, dt=dt)
+    logd = paper.with_parametrisation("log_diag")
+
+    res_paper = pso(paper.fitness_batch, *paper.bounds, key=k1, n_particles=n_particles,
+                    n_iters=n_iters, vectorized=True)
+    res_log = pso(logd.fitness_batch, *logd.bounds, key=k2, n_particles=n_particles,
+                  n_iters=n_iters, vectorized=True)
+    p_bryson = bryson_log_weights(logd)
+    p_ref, ref = refine_lqr(logd, res_log.best_position, max_steps=refine_steps)
+    designs = {
+        "LQR (Bryson)": (logd, p_bryson, 0),
+        "LQR (identity)": (paper, jnp.array([1.0, 1.0]), 0),
+        "PSO-LQR (paper)": (paper, res_paper.best_position, int(res_paper.n_evaluations)),
+        "PSO-LQR (log-diag)": (logd, res_log.best_position, int(res_log.n_evaluations)),
+        "PSO + gradient": (logd, p_ref,
+                           int(res_log.n_evaluations) + int(ref.n_evaluations)),
+    }
+    tuning, weights = {}, {}
+    for name, (task, p, n_eval) in designs.items():
+        tuning[name] = {"fitness": float(task.fitness(jnp.asarray(p))), "evaluations": n_eval,
+                        "particle": np.asarray(p).tolist()}
+        Q, R = _controller_weights(task, p)
+        weights[name] = (np.diag(np.asarray(Q)).tolist(), float(np.asarray(R)[0, 0]))
+    tuning["PSO + gradient"]["refine_evaluations"] = int(ref.n_evaluations)
+    hist = np.asarray(ref.history)
+    tuning["PSO + gradient"]["refine_history"] = hist[np.isfinite(hist)].tolist()
+    # Bryson's rule refined by gradients alone (no swarm): the evaluation count to compare
+    p_bg, ref_b = refine_lqr(logd, p_bryson, max_steps=refine_steps)
+    tuning["Bryson + gradient"] = {"fitness": float(logd.fitness(p_bg)),
+                                   "evaluations": int(ref_b.n_evaluations),
+                                   "particle": np.asarray(p_bg).tolist()}
+
+    rows, traces = [], {}
+    for plant in plants:
+        ts = jnp.arange(0.0, horizon + 0.5 * (dt if plant == "linear" else stepper_dt),
+                        dt if plant == "linear" else stepper_dt)
+        include_rotor = plant == "stepper"
+        names = list(scenarios) if plant == "linear" or stepper_scenarios is None else [
+            s for s in scenarios if s in stepper_scenarios]
+        for sname in names:
+            scen = scenarios[sname]
+            ctrls = [sea_lqr(params, *_controller_weights(task, p), include_rotor=include_rotor,
+                             throw=False) for task, p, _ in designs.values()]
+            stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *ctrls)
+            cls, ms = _evaluate(params, stacked, scen, ts, plant)
+            results = {}
+            for i, cname in enumerate(designs):
+                pick = jax.tree_util.tree_map(lambda x, i=i: x[i], (cls, ms))
+                results[cname] = pick
+            horizon_s = float(ts[-1])
+            # a response that never settles within the horizon counts as settling at the
+            # horizon in the weighted sum (reported as NaN = "not settled" in the table)
+            censor = {c: eqx.tree_at(lambda mm: mm.settling_time, m, jnp.where(
+                jnp.isfinite(m.settling_time), m.settling_time, horizon_s))
+                for c, (_, m) in results.items()}
+            base = censor["LQR (Bryson)"]
+            for cname, (cl, m) in results.items():
+                rows.append({
+                    "plant": plant, "scenario": sname, "controller": cname,
+                    "ISE": float(m.ise), "weighted sum": float(weighted_sum(censor[cname], base)),
+                    "overshoot %": float(m.overshoot), "settling s": float(m.settling_time),
+                    "effort N^2 s": float(m.effort), "peak force N": float(m.peak_force),
+                    "peak deflection mm": float(m.peak_deflection) * 1e3,
+                })  # fmt: skip
+            if sname == "forearm":
+                traces[plant] = {c: {"t": np.asarray(cl.ts), "x": np.asarray(cl.x),
+                                     "r": np.asarray(cl.r), "u": np.asarray(cl.u)}
+                                 for c, (cl, _) in results.items()}
+    return Table7(rows=rows, tuning=tuning, weights=weights, traces=traces)
+
+
+def plot_fig11(traces: dict, plant: str = "linear"):
+    """Fig. 11: the four states under each controller in the forearm scenario (a Figure)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharex=True)
+    labels = [("x1 carriage position (mm)", 0, 1e3), ("x2 end-effector position (mm)", 2, 1e3),
+              ("v1 carriage velocity (m/s)", 1, 1.0), ("v2 end-effector velocity (m/s)", 3, 1.0)]
+    for ax, (lab, i, sc) in zip(axes.T.ravel(), labels):
+        for cname, tr in traces[plant].items():
+            ax.plot(tr["t"], tr["x"][:, i] * sc, label=cname, lw=1.2)
+        if i == 2:
+            first = next(iter(traces[plant].values()))
+            ax.plot(first["t"], first["r"] * 1e3, "k--", lw=0.8, label="reference")
+        ax.set_ylabel(lab, fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Fig. 11 reproduced ({plant} plant, forearm-load scenario)")
+    fig.tight_layout()
+    return fig
+
+
+

@@ -1,0 +1,58 @@
+"""`seajax.ident`: system identification of the SEA and of measured records.
+
+Data (`IOData`, loaders, `split`, excitation signals, `sea_dataset`), linear
+identifiers (`n4sid` subspace state space with noise gain, `arx`, `armax`,
+`select_order`), the neural identifier (`nn`: static 2-15-2 or NARX, trained by
+Levenberg-Marquardt or Adam), evaluation (`compare`, metrics) and the paper's model
+comparison (`paper_table6`, `plot_comparison`). Linear algebra that runs once per data
+set (QR/SVD/least squares of N4SID and ARX) is NumPy/SciPy; everything that is
+differentiated or iterated (ARMAX prediction-error fit, networks, simulation and
+prediction of every model) is JAX.
+"""
+
+from ._arx import OrderSearch as OrderSearch
+from ._arx import PolyModel as PolyModel
+from ._arx import armax as armax
+from ._arx import arx as arx
+from ._arx import select_order as select_order
+from ._compare import Comparison as Comparison
+from ._compare import Scores as Scores
+from ._compare import compare as compare
+from ._compare import format_scores as format_scores
+from ._compare import score as score
+from ._data import IOData as IOData
+from ._data import experiments as experiments
+from ._data import load_csv as load_csv
+from ._data import load_mat as load_mat
+from ._data import load_npz as load_npz
+from ._data import merge as merge
+from ._data import split as split
+from ._datasets import load_cascaded_tanks as load_cascaded_tanks
+from ._datasets import load_emps as load_emps
+from ._generate import elbow_load as elbow_load
+from ._generate import sea_dataset as sea_dataset
+from ._measured import cascaded_tanks_study as cascaded_tanks_study
+from ._measured import closed_loop_pd as closed_loop_pd
+from ._measured import emps_study as emps_study
+from ._metrics import average_ranks as average_ranks
+from ._metrics import fit_percent as fit_percent
+from ._metrics import mae as mae
+from ._metrics import nrmse as nrmse
+from ._metrics import pearson as pearson
+from ._metrics import rmse as rmse
+from ._metrics import spearman as spearman
+from ._nn import NNFit as NNFit
+from ._nn import NNModel as NNModel
+from ._nn import nn as nn
+from ._paper import PAPER_SS_FIT as PAPER_SS_FIT
+from ._paper import PAPER_TABLE6 as PAPER_TABLE6
+from ._paper import Table6Result as Table6Result
+from ._paper import paper_figures as paper_figures
+from ._paper import paper_table6 as paper_table6
+from ._paper import plot_comparison as plot_comparison
+from ._signals import chirp as chirp
+from ._signals import multisine as multisine
+from ._signals import prbs as prbs
+from ._signals import random_steps as random_steps
+from ._statespace import StateSpaceModel as StateSpaceModel
+from ._subspace import n4sid as n4sid

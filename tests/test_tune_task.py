@@ -1,0 +1,150 @@
+"""The PSO-LQR benchmark task: reference values, the q/r invariance, fast vs general path."""
+
+import dataclasses
+
+import control
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+
+import seajax
+
+TABLE = {(1, 1): 8.7645e-05, (1, 100): 8.4838e-04, (100, 1): 9.1931e-05, (3, 10): 8.5469e-05}
+
+
+@pytest.fixture(scope="module")
+def task():
+    return seajax.pso_lqr_task()
+
+
+@pytest.fixture(scope="module")
+def fast(task):
+    return eqx.filter_jit(lambda t, P: t.fitness_batch(P))
+
+
+@pytest.fixture(scope="module")
+def general():
+    """The general path (seajax.lqr + exact_cost), vmapped; always called on 6 particles."""
+    return eqx.filter_jit(lambda t, P: jax.vmap(t.fitness)(P))
+
+
+@pytest.fixture(scope="module")
+def gains():
+    return eqx.filter_jit(lambda t, P: jax.vmap(lambda p: t.gain(p).K)(P))
+
+
+SIX = jnp.array(list(TABLE) + [[30.0, 100.0], [1.5, 5.0]], dtype=float)
+
+
+def _reference(q, rw):
+    """python-control: `lqr` on the augmented plant, `forced_response` of the closed loop."""
+    M1 = M2 = M3 = 0.2
+    k, C1, C2 = 50e3, 0.01, 0.01
+    mo = M2 + M3
+    A = np.array([[0, 1, 0, 0], [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
+                  [0, 0, 0, 1], [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo]])
+    Aa = np.zeros((5, 5))
+    Aa[:4, :4] = A
+    Aa[4, 2] = 1
+    Ba = np.array([[0], [1 / M1], [0], [0], [0.0]])
+    Bw = np.zeros((5, 2))
+    Bw[3, 1] = 1 / mo
+    Bw[4, 0] = -1
+    K, _, _ = control.lqr(Aa, Ba, q * np.eye(5), rw * 1e-6)
+    t = np.arange(1001) * 1e-3
+    w = np.vstack([0.02 * np.ones_like(t), 2.1 * 9.81 * np.sin(np.pi / 6 + 2 * np.pi / 3 * t)])
+    sys = control.ss(Aa - Ba @ K, Bw, np.vstack([[0, 0, 1, 0, 0], -K]), [[-1, 0], [0, 0]])
+    y = control.forced_response(sys, t, w).outputs
+    return 1e-3 * (np.sum(y[0] ** 2) + 1e-9 * np.sum(y[1] ** 2)), np.asarray(K)
+
+
+def test_reference_values_fast_and_general_paths(task, fast, general, gains):
+    got_fast = np.asarray(fast(task, SIX))
+    got_gen = np.asarray(general(task, SIX))
+    Ks = np.asarray(gains(task, SIX))
+    for i, (q, rw) in enumerate(TABLE):
+        ref, K = _reference(q, rw)
+        np.testing.assert_allclose(got_fast[i], ref, rtol=1e-6)
+        np.testing.assert_allclose(got_gen[i], ref, rtol=1e-6)
+        np.testing.assert_allclose(got_fast[i], TABLE[(q, rw)], rtol=6e-5)  # 5 digits printed
+        np.testing.assert_allclose(Ks[i], K, rtol=1e-8)
+
+
+def test_gain_depends_only_on_the_ratio_q_over_r(task, fast, gains):
+    """NOTES item 14: Q = qI, R = rI -> K(q, r) = K(cq, cr)."""
+    P = jnp.array([[3.0, 10.0], [0.3, 1.0], [21.0, 70.0], [50.0, 2.0], [5.0, 0.2], [350.0, 14.0]])
+    K = np.asarray(gains(task, P))
+    np.testing.assert_allclose(K[1:3], np.broadcast_to(K[0], K[1:3].shape), rtol=1e-8)
+    np.testing.assert_allclose(K[4:6], np.broadcast_to(K[3], K[4:6].shape), rtol=1e-8)
+    f = np.asarray(fast(task, P))
+    np.testing.assert_allclose(f[:3], f[0], rtol=1e-9)
+    np.testing.assert_allclose(f[3:], f[3], rtol=1e-9)
+
+
+def test_fast_path_agrees_with_general_path_in_both_parametrisations(task, fast, general):
+    P = jr.uniform(jr.PRNGKey(0), (6, 2), minval=1.0, maxval=100.0)
+    np.testing.assert_allclose(np.asarray(fast(task, P)), np.asarray(general(task, P)), rtol=1e-8)
+    tl = task.with_parametrisation("log_diag")
+    L = jr.uniform(jr.PRNGKey(1), (6, 6), minval=-2.0, maxval=6.0)
+    np.testing.assert_allclose(np.asarray(fast(tl, L)), np.asarray(general(tl, L)), rtol=1e-7)
+
+
+def test_diffrax_closed_loop_agrees_with_exact_cost(task):
+    K = task.gain(jnp.array([3.0, 10.0])).K
+    exact = float(task.cost(K))
+    np.testing.assert_allclose(float(task.cost_closed_loop(K, method="exact")), exact, rtol=1e-10)
+    np.testing.assert_allclose(float(task.cost_closed_loop(K, method="diffrax")), exact, rtol=1e-6)
+
+
+def test_failed_design_scores_inf(task, fast, general):
+    broken = dataclasses.replace(task, B_u=jnp.zeros_like(task.B_u))  # not stabilisable
+    assert np.all(np.asarray(general(broken, SIX)) == np.inf)
+    assert np.all(np.asarray(fast(broken, SIX)) == np.inf)
+
+
+def test_paper_pso_reaches_the_ridge_and_beats_default(task, fast):
+    lo, hi = task.bounds
+    r = seajax.pso(lambda P: task.fitness_batch(P), lo, hi, key=jr.PRNGKey(0), n_particles=10,
+                   n_iters=150, vectorized=True)
+    assert float(r.best_fitness) <= 8.5469e-05
+    ratio = float(r.best_position[0] / r.best_position[1])
+    assert 0.25 < ratio < 0.36  # the optimum ridge q / r_w ~ 0.30 (task file)
+    default = float(task.fitness(jnp.array([1.0, 1.0])))  # Q = I, R = 1e-6: the default LQR
+    assert float(r.best_fitness) <= default
+    # the improved parametrisation: its box contains the paper's, so it can only do better
+    tl = task.with_parametrisation("log_diag")
+    best_paper_as_log = jnp.concatenate([jnp.full(5, jnp.log10(r.best_position[0])),
+                                         jnp.log10(r.best_position[1:])])
+    np.testing.assert_allclose(float(tl.fitness(best_paper_as_log)), float(r.best_fitness),
+                               rtol=1e-9)
+    lo6, hi6 = tl.bounds
+    r6 = seajax.pso(lambda P: tl.fitness_batch(P), lo6, hi6, key=jr.PRNGKey(0), n_particles=10,
+                    n_iters=150, vectorized=True)
+    assert float(r6.best_fitness) < float(r.best_fitness)
+
+
+def test_bryson_weights(task):
+    b = np.asarray(seajax.bryson_log_weights(task))
+    # Q_ii = 1 / x_max^2 with x_max = [r, r/0.1, r, r/0.1, 0.1 r], R = 1/(m g)^2 / r_scale
+    r, mg = 0.02, 2.1 * 9.81
+    expect = -2 * np.log10([r, r / 0.1, r, r / 0.1, 0.1 * r])
+    np.testing.assert_allclose(b[:5], expect, rtol=1e-12)
+    np.testing.assert_allclose(b[5], -2 * np.log10(mg) + 6, rtol=1e-12)
+
+
+def test_errors(task):
+    with pytest.raises(ValueError, match="`parametrisation` must be one of"):
+        seajax.pso_lqr_task(parametrisation="full")
+    with pytest.raises(ValueError, match="`parametrisation` must be one of"):
+        task.with_parametrisation("full")
+    with pytest.raises(ValueError, match="`horizon` must be a positive multiple of `dt`"):
+        seajax.pso_lqr_task(horizon=1.0005)
+    with pytest.raises(ValueError, match=r"`p` must have shape \(2,\)"):
+        task.weights(jnp.ones(3))
+    with pytest.raises(ValueError, match=r"`P` must have shape \(n_particles, 2\)"):
+        task.fitness_batch(jnp.ones((3, 6)))
+    with pytest.raises(ValueError, match=r"`x_max` must have shape \(5,\)"):
+        seajax.bryson_log_weights(task, x_max=jnp.ones(4))

@@ -131,8 +131,8 @@ from seajax._tune.task import bryson_log_weights, pso_lqr_task
 
 task = pso_lqr_task(parametrisation="log_diag")   # log10 of diag(Q) and of R / 1e-6
 p0 = bryson_log_weights(task)
-f = jax.jit(task.fitness)
-g = jax.jit(jax.grad(task.fitness))(p0)
+f = jax.jit(lambda p: task.fitness(p))
+g = jax.jit(jax.grad(lambda p: task.fitness(p)))(p0)
 h = 1e-5
 fd = np.array([(f(p0.at[i].add(h)) - f(p0.at[i].add(-h))) / (2 * h) for i in range(p0.size)])
 print("Bryson start, cost %.4e" % float(f(p0)))

@@ -114,6 +114,7 @@ from ._tune.task import bryson_log_weights as bryson_log_weights
 from ._tune.task import pso_lqr_task as pso_lqr_task
 
 # --- identification (issue 5): `seajax.ident` is a subpackage ---
+from . import ident as ident
 
 # --- design (issue 7) ---
 from ._design.codesign import CoDesignResult as CoDesignResult
@@ -139,6 +140,7 @@ from ._design.observer import LQGController as LQGController
 from ._design.observer import dlqe as dlqe
 from ._design.observer import lqe as lqe
 from ._design.observer import lqg_closed_loop as lqg_closed_loop
+from ._design.observer import lqg_matrices as lqg_matrices
 from ._design.observer import sea_lqg as sea_lqg
 from ._design.safety import SafeDesign as SafeDesign
 from ._design.safety import SafetyLimits as SafetyLimits

@@ -154,6 +154,48 @@ def _add_more_commands(sub) -> None:
     t.add_argument("--seed", type=int, default=None, help="PRNG seed (default [run] seed)")
     t.add_argument("--json", default=None, help="write the result as JSON to this file")
     t.set_defaults(func=cmd_tune)
+    i = sub.add_parser("identify", help="identify a model from a CSV, NPZ or MAT record")
+    i.add_argument("data", help="the record: .csv (header row), .npz or .mat")
+    i.add_argument("--input", "-u", action="append", required=True, help="input column (repeat)")
+    i.add_argument("--output", "-y", action="append", required=True,
+                   help="output column (repeat)")
+    i.add_argument("--time", default=None, help="time column (s), checked for uniform sampling")
+    i.add_argument("--dt", type=float, default=None, help="sample time (s) without --time")
+    i.add_argument("--models", default="ss,arx,armax,nn",
+                   help="comma-separated families among ss, arx, armax, nn")
+    i.add_argument("--epochs", type=int, default=3000, help="network training epochs")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--json", default=None, help="write the scores as JSON to this file")
+    i.set_defaults(func=cmd_identify)
+
+
+def cmd_identify(args) -> int:
+    import json
+
+    import jax.random as jr
+
+    from .ident import identify, load_csv, load_mat, load_npz
+
+    path = Path(args.data)
+    if not path.is_file():
+        raise UsageError(f"data file not found: {path}")
+    if args.time is None and args.dt is None:
+        raise UsageError("give the sampling: --time COLUMN or --dt SECONDS")
+    loaders = {".csv": load_csv, ".npz": load_npz, ".mat": load_mat}
+    loader = loaders.get(path.suffix.lower())
+    if loader is None:
+        raise UsageError(f"{path}: unknown file type {path.suffix!r}; use .csv, .npz or .mat")
+    try:
+        data = loader(path, inputs=args.input, outputs=args.output, time=args.time, dt=args.dt)
+        models = [m.strip() for m in args.models.split(",") if m.strip()]
+        res = identify(data, key=jr.PRNGKey(args.seed), models=models, nn_epochs=args.epochs)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    print(res.table())
+    if args.json:
+        _atomic_write_text(Path(args.json), json.dumps(res.scores(), indent=2))
+        print(f"wrote {args.json}")
+    return 0
 
 
 def cmd_tune(args) -> int:

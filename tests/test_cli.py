@@ -98,3 +98,33 @@ def test_simulate_command(tmp_path, capsys):
     assert cli.main(["simulate", "--duration", "-1"]) == 2
     assert "--duration must be > 0 s; got -1.0" in capsys.readouterr().err
     assert cli.main(["config"]) == 2
+
+
+def test_identify_command_and_its_errors(tmp_path, capsys):
+    csv = tmp_path / "rec.csv"
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal(400)
+    y = np.zeros(400)
+    for k in range(1, 400):
+        y[k] = 0.8 * y[k - 1] + 0.5 * u[k - 1]
+    np.savetxt(csv, np.column_stack([u, y]), delimiter=",", header="u,y", comments="")
+    out = tmp_path / "scores.json"
+    rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y", "--dt", "0.1", "--models", "arx",
+                   "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "arx" in text and "free-run" in text
+    scores = json.loads(out.read_text())
+    # a noise-free first-order system is recovered: free-run fit essentially 100 %
+    assert scores["arx"]["free-run"]["outputs"]["y"]["fit"] > 99.9
+    rc = cli.main(["identify", str(csv), "-u", "pump", "-y", "y", "--dt", "0.1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "column 'pump' not found" in err and str(csv) in err
+    rc = cli.main(["identify", str(tmp_path / "none.csv"), "-u", "u", "-y", "y", "--dt", "1"])
+    assert rc == 2 and "data file not found" in capsys.readouterr().err
+    rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y"])
+    assert rc == 2 and "--time COLUMN or --dt SECONDS" in capsys.readouterr().err
+    rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y", "--dt", "1", "--models", "gp"])
+    assert rc == 2 and "`models` must be a non-empty subset" in capsys.readouterr().err

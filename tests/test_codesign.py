@@ -138,3 +138,19 @@ def test_errors():
         seajax.optimise_codesign(TASK, TASK.z0(), n_steps=0)
     with pytest.raises(ValueError, match="`model` must be"):
         seajax.paper_trials(TASK, model="rigid")
+
+
+def test_pareto_figure_is_a_matplotlib_figure():
+    from matplotlib.figure import Figure
+
+    n = 3
+    front = seajax.ParetoFront(
+        stiffness=jnp.array([10e3, 50e3, 200e3]), cap=jnp.zeros(n), lead=jnp.zeros(n),
+        z=jnp.zeros((n, 8)), ise=jnp.array([3e-7, 2e-7, 1e-7]),
+        peak_force=jnp.array([30.0, 31.0, 35.0]), ok=jnp.array([True, False, True]),
+        margins=jnp.zeros((n, 8)),
+    )  # fmt: skip
+    fig = seajax.pareto_figure(front, chosen=(50e3, 2e-7, 31.0))
+    assert isinstance(fig, Figure) and len(fig.axes) == 3  # two panels and a colour bar
+    xs = fig.axes[0].collections[1].get_offsets()[:, 0]  # the safe designs, in N/mm
+    np.testing.assert_allclose(np.asarray(xs), [10.0, 200.0])

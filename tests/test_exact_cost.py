@@ -50,8 +50,9 @@ def test_exact_cost_matches_scan_simulation(hold):
     w = _w_closed_form(t)
     x0 = np.array([0.1, -0.2, 0.0, 0.3])
     Ru = np.array([[0.01]])
-    J = seajax.exact_cost(A, B, Bw, K, _signal(), dt=DT, n_samples=n_s, C=C, D=D, R_u=Ru,
-                          x0=x0, hold=hold)
+    J = seajax.exact_cost(
+        A, B, Bw, K, _signal(), dt=DT, n_samples=n_s, C=C, D=D, R_u=Ru, x0=x0, hold=hold
+    )
     X = np.asarray(seajax.lsim(A - B @ K, Bw, w, DT, x0=x0, hold=hold))  # lax.scan oracle
     e = X @ C.T + w @ D.T
     u = -X @ K.T
@@ -91,8 +92,9 @@ def test_stein_sum_and_quadratic_match_explicit_sums():
     for n in (1, 2, 7, 64, 101):
         S = sum(np.linalg.matrix_power(F.T, k) @ M @ np.linalg.matrix_power(F, k) for k in range(n))
         np.testing.assert_allclose(np.asarray(seajax.stein_sum(F, M, n)), S, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(float(seajax.stein_quadratic(F, M, z0, n)), z0 @ S @ z0,
-                                   rtol=1e-10)
+        np.testing.assert_allclose(
+            float(seajax.stein_quadratic(F, M, z0, n)), z0 @ S @ z0, rtol=1e-10
+        )
 
 
 def _task_reference(q, rw):
@@ -100,8 +102,14 @@ def _task_reference(q, rw):
     M1 = M2 = M3 = 0.2
     k, C1, C2 = 50e3, 0.01, 0.01
     mo = M2 + M3
-    A = np.array([[0, 1, 0, 0], [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
-                  [0, 0, 0, 1], [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo]])
+    A = np.array(
+        [
+            [0, 1, 0, 0],
+            [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
+            [0, 0, 0, 1],
+            [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo],
+        ]
+    )
     Aa = np.zeros((5, 5))
     Aa[:4, :4] = A
     Aa[4, 2] = 1
@@ -117,7 +125,12 @@ def _task_reference(q, rw):
     return 1e-3 * (np.sum(y[0] ** 2) + 1e-9 * np.sum(y[1] ** 2)), (Aa, Ba, Bw, np.asarray(K))
 
 
-TABLE = {(1, 1): "8.7645e-05", (1, 100): "8.4838e-04", (100, 1): "9.1931e-05", (3, 10): "8.5469e-05"}
+TABLE = {
+    (1, 1): "8.7645e-05",
+    (1, 100): "8.4838e-04",
+    (100, 1): "9.1931e-05",
+    (3, 10): "8.5469e-05",
+}
 
 
 @pytest.mark.parametrize("q,rw", list(TABLE))
@@ -149,8 +162,9 @@ def test_batched_kernels_against_scipy():
     for p in range(3):
         Ad, B0, B1 = seajax.c2d(X[:, :, p], Y[:, :, p], 1.0, method="foh")
         np.testing.assert_allclose(np.asarray(E[:, :, p]), np.asarray(Ad), rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(np.asarray(F1[:, :, p] - F2[:, :, p]), np.asarray(B0),
-                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(F1[:, :, p] - F2[:, :, p]), np.asarray(B0), rtol=1e-9, atol=1e-12
+        )
         np.testing.assert_allclose(np.asarray(F2[:, :, p]), np.asarray(B1), rtol=1e-9, atol=1e-12)
 
 
@@ -165,6 +179,9 @@ def test_care_batched_against_scipy_and_flags_failure():
         Xr = sl.solve_continuous_are(A[:, :, p], B[:, :, p], Q[:, :, p], R[:, :, p])
         np.testing.assert_allclose(np.asarray(X[:, :, p]), Xr, rtol=1e-9, atol=1e-9 * abs(Xr).max())
     assert bool(jnp.all(st["converged"]))
+    X2, _, st_l = seajax.care_batched(A, B, Q, R, linsolve="lapack")
+    np.testing.assert_allclose(np.asarray(X2), np.asarray(X), rtol=1e-9, atol=1e-9)
+    assert bool(jnp.all(st_l["converged"]))
     # an unstabilisable design (unstable mode, B = 0) in the batch is flagged, others not
     A2 = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0])], axis=-1)
     B2 = np.stack([np.zeros((2, 1)), np.ones((2, 1))], axis=-1)
@@ -211,5 +228,7 @@ def test_errors():
         seajax.ramp_signal(jnp.ones(2), jnp.ones(3))
     with pytest.raises(ValueError, match="`hold` must be 'foh' or 'zoh' in the batched path"):
         seajax.exact_cost_batched(A, B, Bw, K, sig, hold="exact", **kw)
+    with pytest.raises(ValueError, match="`linsolve` must be 'sweep' or 'lapack'"):
+        seajax.care_batched(A, B, np.eye(4), np.eye(1), linsolve="qr")
     with pytest.raises(ValueError, match="`n_terms` must be a non-negative int"):
         seajax.stein_sum(np.eye(2), np.eye(2), -1)

@@ -32,8 +32,9 @@ def rastrigin(x):
 
 NUMPY = {  # the same functions for pyswarms, row-wise on (n_particles, n_dims)
     "sphere": lambda X: np.sum(X**2, axis=1),
-    "rosenbrock": lambda X: np.sum(100.0 * (X[:, 1:] - X[:, :-1] ** 2) ** 2
-                                   + (1.0 - X[:, :-1]) ** 2, axis=1),
+    "rosenbrock": lambda X: np.sum(
+        100.0 * (X[:, 1:] - X[:, :-1] ** 2) ** 2 + (1.0 - X[:, :-1]) ** 2, axis=1
+    ),
     "rastrigin": lambda X: 10.0 * X.shape[1] + np.sum(X**2 - 10.0 * np.cos(2 * np.pi * X), axis=1),
 }
 
@@ -46,8 +47,9 @@ BOX = {sphere: 5.0, rosenbrock: 2.0, rastrigin: 5.12}
 def test_at_least_as_good_as_pyswarms_at_equal_budget(f, dim):
     n_particles, n_iters, n_seeds = 20, 120, 21
     lo, hi = -BOX[f] * np.ones(dim), BOX[f] * np.ones(dim)
-    ours = seajax.pso_sweep(f, lo, hi, key=jr.PRNGKey(dim), n_seeds=n_seeds,
-                            n_particles=n_particles, n_iters=n_iters)
+    ours = seajax.pso_sweep(
+        f, lo, hi, key=jr.PRNGKey(dim), n_seeds=n_seeds, n_particles=n_particles, n_iters=n_iters
+    )
     assert int(ours.n_evaluations[0]) == n_particles * n_iters
     theirs = []
     for seed in range(n_seeds):
@@ -90,7 +92,9 @@ def test_determinism_and_ask_tell_equals_pso():
     a = seajax.pso(rastrigin, lo, hi, key=jr.PRNGKey(7), n_iters=60)
     b = seajax.pso(rastrigin, lo, hi, key=jr.PRNGKey(7), n_iters=60)
     c = seajax.pso(rastrigin, lo, hi, key=jr.PRNGKey(8), n_iters=60)
-    assert bool(jnp.all(a.history == b.history)) and bool(jnp.all(a.best_position == b.best_position))
+    assert bool(jnp.all(a.history == b.history)) and bool(
+        jnp.all(a.best_position == b.best_position)
+    )
     assert not bool(jnp.all(a.state.position == c.state.position))
     # the history is the running best: non-increasing, ending at best_fitness
     assert bool(jnp.all(jnp.diff(a.history) <= 0)) and float(a.history[-1]) == float(a.best_fitness)
@@ -117,14 +121,22 @@ def test_early_stop_schedule_clamp_and_vectorized():
     r = seajax.pso(sphere, lo, hi, key=jr.PRNGKey(3), n_iters=500, tol=1e-6, patience=10)
     assert bool(r.stopped_early) and int(r.n_iterations) < 500
     assert int(r.n_evaluations) == 10 * int(r.n_iterations)
-    assert bool(jnp.all(r.history[int(r.n_iterations):] == r.best_fitness))
+    assert bool(jnp.all(r.history[int(r.n_iterations) :] == r.best_fitness))
     sched = optax.linear_schedule(0.9, 0.4, 100)
-    rs = seajax.pso(sphere, lo, hi, key=jr.PRNGKey(3), n_iters=100, w_schedule=sched,
-                    velocity_clamp=(-0.5, 0.5))
+    rs = seajax.pso(
+        sphere, lo, hi, key=jr.PRNGKey(3), n_iters=100, w_schedule=sched, velocity_clamp=(-0.5, 0.5)
+    )
     assert float(jnp.max(jnp.abs(rs.state.velocity))) <= 0.5
     assert float(rs.best_fitness) < 1e-4
-    rv = seajax.pso(lambda X: jnp.sum(X**2, axis=1), lo, hi, key=jr.PRNGKey(3), n_iters=100,
-                    vectorized=True, batch_size=4)
+    rv = seajax.pso(
+        lambda X: jnp.sum(X**2, axis=1),
+        lo,
+        hi,
+        key=jr.PRNGKey(3),
+        n_iters=100,
+        vectorized=True,
+        batch_size=4,
+    )
     rp = seajax.pso(sphere, lo, hi, key=jr.PRNGKey(3), n_iters=100)
     np.testing.assert_allclose(np.asarray(rv.history), np.asarray(rp.history), rtol=1e-12)
 
@@ -135,13 +147,29 @@ def test_checkpoint_resume_is_bit_for_bit(tmp_path):
     full = seajax.pso(rastrigin, lo, hi, key=key, n_iters=90)
     path = tmp_path / "run.npz"
     seen = []
-    part = seajax.pso_resumable(rastrigin, lo, hi, key=key, n_iters=90, chunk=25,
-                                checkpoint=path, stop_after=50,
-                                progress=lambda d, b: seen.append(d))
+    part = seajax.pso_resumable(
+        rastrigin,
+        lo,
+        hi,
+        key=key,
+        n_iters=90,
+        chunk=25,
+        checkpoint=path,
+        stop_after=50,
+        progress=lambda d, b: seen.append(d),
+    )
     assert int(part.n_iterations) == 50 and seen == [25, 50] and path.exists()
     assert not any(p.name.startswith(".tmp-") for p in tmp_path.iterdir())  # atomic write
-    done = seajax.pso_resumable(rastrigin, lo, hi, key=key, n_iters=90, chunk=25,
-                                checkpoint=path, progress=lambda d, b: seen.append(d))
+    done = seajax.pso_resumable(
+        rastrigin,
+        lo,
+        hi,
+        key=key,
+        n_iters=90,
+        chunk=25,
+        checkpoint=path,
+        progress=lambda d, b: seen.append(d),
+    )
     assert seen == [25, 50, 75, 90]
     assert bool(jnp.all(done.history == full.history))
     assert bool(jnp.all(done.state.position == full.state.position))
@@ -181,9 +209,12 @@ def test_sharded_over_two_host_devices_in_subprocess():
         print("OK", len(jax.devices()))
     """)
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=300)
+    env["XLA_FLAGS"] = (
+        env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    ).strip()
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "OK 2" in out.stdout
 

@@ -20,19 +20,25 @@ def quad(x):
 
 @pytest.mark.parametrize("opt", [None, optax.lbfgs()], ids=["adam", "lbfgs"])
 def test_refine_finds_closed_form_minimum(opt):
-    r = seajax.refine(quad, jnp.zeros(2), optimizer=opt, max_steps=2000, tol=1e-14, gtol=1e-9,
-                      patience=20)
+    r = seajax.refine(
+        quad, jnp.zeros(2), optimizer=opt, max_steps=2000, tol=1e-14, gtol=1e-9, patience=20
+    )
     np.testing.assert_allclose(np.asarray(r.x), np.asarray(XSTAR), atol=1e-4)
     assert float(r.cost) <= float(r.cost0) and float(r.cost) - 2.0 < 1e-8
     assert bool(r.converged) and not bool(r.failed)
     assert int(r.n_evaluations) >= int(r.n_steps) + 1
     h = np.asarray(r.history)[: int(r.n_steps)]
-    assert np.all(np.isfinite(h)) and np.all(np.isnan(np.asarray(r.history)[int(r.n_steps):]))
+    assert np.all(np.isfinite(h)) and np.all(np.isnan(np.asarray(r.history)[int(r.n_steps) :]))
 
 
 def test_refine_box_projection():
-    r = seajax.refine(quad, jnp.zeros(2), max_steps=300, lower=jnp.array([-1.0, -1.0]),
-                      upper=jnp.array([0.5, 1.0]))
+    r = seajax.refine(
+        quad,
+        jnp.zeros(2),
+        max_steps=300,
+        lower=jnp.array([-1.0, -1.0]),
+        upper=jnp.array([0.5, 1.0]),
+    )
     assert float(r.x[0]) <= 0.5 and float(r.x[1]) >= -1.0
 
 

@@ -44,8 +44,14 @@ def _reference(q, rw):
     M1 = M2 = M3 = 0.2
     k, C1, C2 = 50e3, 0.01, 0.01
     mo = M2 + M3
-    A = np.array([[0, 1, 0, 0], [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
-                  [0, 0, 0, 1], [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo]])
+    A = np.array(
+        [
+            [0, 1, 0, 0],
+            [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
+            [0, 0, 0, 1],
+            [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo],
+        ]
+    )
     Aa = np.zeros((5, 5))
     Aa[:4, :4] = A
     Aa[4, 2] = 1
@@ -107,8 +113,15 @@ def test_failed_design_scores_inf(task, fast, general):
 
 def test_paper_pso_reaches_the_ridge_and_beats_default(task, fast):
     lo, hi = task.bounds
-    r = seajax.pso(lambda P: task.fitness_batch(P), lo, hi, key=jr.PRNGKey(0), n_particles=10,
-                   n_iters=150, vectorized=True)
+    r = seajax.pso(
+        lambda P: task.fitness_batch(P),
+        lo,
+        hi,
+        key=jr.PRNGKey(0),
+        n_particles=10,
+        n_iters=150,
+        vectorized=True,
+    )
     assert float(r.best_fitness) <= 8.5469e-05
     ratio = float(r.best_position[0] / r.best_position[1])
     assert 0.25 < ratio < 0.36  # the optimum ridge q / r_w ~ 0.30 (task file)
@@ -116,13 +129,22 @@ def test_paper_pso_reaches_the_ridge_and_beats_default(task, fast):
     assert float(r.best_fitness) <= default
     # the improved parametrisation: its box contains the paper's, so it can only do better
     tl = task.with_parametrisation("log_diag")
-    best_paper_as_log = jnp.concatenate([jnp.full(5, jnp.log10(r.best_position[0])),
-                                         jnp.log10(r.best_position[1:])])
-    np.testing.assert_allclose(float(tl.fitness(best_paper_as_log)), float(r.best_fitness),
-                               rtol=1e-9)
+    best_paper_as_log = jnp.concatenate(
+        [jnp.full(5, jnp.log10(r.best_position[0])), jnp.log10(r.best_position[1:])]
+    )
+    np.testing.assert_allclose(
+        float(tl.fitness(best_paper_as_log)), float(r.best_fitness), rtol=1e-9
+    )
     lo6, hi6 = tl.bounds
-    r6 = seajax.pso(lambda P: tl.fitness_batch(P), lo6, hi6, key=jr.PRNGKey(0), n_particles=10,
-                    n_iters=150, vectorized=True)
+    r6 = seajax.pso(
+        lambda P: tl.fitness_batch(P),
+        lo6,
+        hi6,
+        key=jr.PRNGKey(0),
+        n_particles=10,
+        n_iters=150,
+        vectorized=True,
+    )
     assert float(r6.best_fitness) < float(r.best_fitness)
 
 

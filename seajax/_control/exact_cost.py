@@ -60,8 +60,9 @@ def _f(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
-def expm(M: Float[Array, "n n"], *, theta: float = 0.5, degree: int = 14,
-         max_squarings: int = 40) -> Float[Array, "n n"]:
+def expm(
+    M: Float[Array, "n n"], *, theta: float = 0.5, degree: int = 14, max_squarings: int = 40
+) -> Float[Array, "n n"]:
     r"""Matrix exponential by scaling and squaring a degree-14 Taylor series, plain `jnp`.
 
     $e^M = (T_{14}(2^{-s}M))^{2^s}$, $s = \lceil\log_2(\|M\|_1/\theta)\rceil$ (an exact
@@ -152,7 +153,9 @@ def step_signal(amplitude: Float[Array, " n_w"]) -> ExoSignal:
     return ExoSignal(S=jnp.zeros((1, 1), a.dtype), H=a[:, None], xi0=jnp.ones((1,), a.dtype))
 
 
-def ramp_signal(slope: Float[Array, " n_w"], offset: Float[Array, " n_w"] | None = None) -> ExoSignal:
+def ramp_signal(
+    slope: Float[Array, " n_w"], offset: Float[Array, " n_w"] | None = None
+) -> ExoSignal:
     """`w(t) = offset + slope t` (units of `w` and of `w` per second), two exo states."""
     b = _amp(slope, "slope")
     a = jnp.zeros_like(b) if offset is None else _amp(offset, "offset")
@@ -163,9 +166,7 @@ def ramp_signal(slope: Float[Array, " n_w"], offset: Float[Array, " n_w"] | None
     return ExoSignal(S=S, H=jnp.stack([a, b], axis=1), xi0=jnp.array([1.0, 0.0], b.dtype))
 
 
-def sine_signal(
-    amplitude: Float[Array, " n_w"], omega, phase=0.0
-) -> ExoSignal:
+def sine_signal(amplitude: Float[Array, " n_w"], omega, phase=0.0) -> ExoSignal:
     r"""`w(t) = amplitude * sin(omega t + phase)` (`omega` in rad/s, `phase` in rad).
 
     Two exo states $\xi = [\sin(\omega t + \phi), \cos(\omega t + \phi)]$,
@@ -416,8 +417,17 @@ def _lapack_inverse(S):
     return jnp.moveaxis(Z, 0, -1), logdet
 
 
-def care_batched(A, B, Q, R, *, max_iter: int = 40, rtol: float = 1e-11, residual_tol: float = 1e-6,
-                 linsolve: str = "sweep"):
+def care_batched(
+    A,
+    B,
+    Q,
+    R,
+    *,
+    max_iter: int = 40,
+    rtol: float = 1e-11,
+    residual_tol: float = 1e-6,
+    linsolve: str = "sweep",
+):
     r"""Stabilising CARE solutions for a batch, particle axis last, without LAPACK.
 
     Solves $A^\top X + X A - X B R^{-1} B^\top X + Q = 0$ (SciPy's form) for every
@@ -430,7 +440,8 @@ def care_batched(A, B, Q, R, *, max_iter: int = 40, rtol: float = 1e-11, residua
     $c = |\det S|^{1/2n}$. With `Q` positive definite every iterate is quasi-definite,
     so `S^{-1}` comes from the sweep operator without pivoting. Converged designs are
     frozen, so each design's result does not depend on the rest of the batch. Then
-    $[W_{12}; W_{22} + I] X = -[W_{11} + I; W_{21}]$ (least squares) for $W = \mathrm{sign}(\mathcal H)$.
+    $[W_{12}; W_{22} + I] X = -[W_{11} + I; W_{21}]$ (least squares),
+    $W = \mathrm{sign}(\mathcal H)$.
 
     **Returns:** `(X, K, status)`: `X` `(n, n, P)`, `K = R^{-1} B^\top X` `(m, n, P)`,
     `status` a dict of `(P,)` arrays: `converged` (sign iteration converged, relative
@@ -501,19 +512,25 @@ def care_batched(A, B, Q, R, *, max_iter: int = 40, rtol: float = 1e-11, residua
     return X, K, dict(converged=ok, residual=rel, iterations=iters)
 
 
-def _balance_exponents(X, passes=3):
-    """Power-of-two diagonal scaling `d` balancing off-diagonal row/column 1-norms of `X`."""
+def _balance_exponents(X, passes=2):
+    """Osborne's balancing (LAPACK gebal's idea) with power-of-two factors, batched.
+
+    Returns `d` `(n, P)` such that `D^-1 X D`, `D = diag(d)`, has off-diagonal row and
+    column 1-norms within a factor 2 of each other; the scaling is exact in floating point.
+    """
     n = X.shape[0]
     off = 1.0 - jnp.eye(n, dtype=X.dtype)[:, :, None]
-    e = jnp.zeros((n,) + X.shape[2:], X.dtype)
+    A = jnp.abs(X) * off
+    d = jnp.ones((n,) + X.shape[2:], X.dtype)
+    idx = jnp.arange(n)[:, None]
     for _ in range(passes):
-        d = jnp.exp2(e)
-        Xb = jnp.abs(X) * off * d[None, :] / d[:, None]
-        r, c = jnp.sum(Xb, axis=1), jnp.sum(Xb, axis=0)
-        ok = (r > 0) & (c > 0)
-        step = jnp.where(ok, jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0))), 0.0)
-        e = jnp.clip(e + step, -60, 60)
-    return jnp.exp2(e)
+        for i in range(n):
+            Ab = A * d[None, :] / d[:, None]
+            r, c = jnp.sum(Ab[i], axis=0), jnp.sum(Ab[:, i], axis=0)
+            ok = (r > 0) & (c > 0)
+            f = jnp.exp2(jnp.where(ok, jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0))), 0.0))
+            d = jnp.where(idx == i, d * f[None], d)
+    return d
 
 
 def _expm_foh_batched(X, Y, gamma, *, theta=1.0, degree=18, max_squarings=40):
@@ -565,8 +582,21 @@ def _expm_foh_batched(X, Y, gamma, *, theta=1.0, degree=18, max_squarings=40):
 
 @eqx.filter_jit
 def exact_cost_batched(
-    A, B_u, B_w, K, signal: ExoSignal, *, dt, n_samples: int, C, D=None, Q_y=None, R_u=None,
-    x0=None, feedforward=None, hold: str = "foh",
+    A,
+    B_u,
+    B_w,
+    K,
+    signal: ExoSignal,
+    *,
+    dt,
+    n_samples: int,
+    C,
+    D=None,
+    Q_y=None,
+    R_u=None,
+    x0=None,
+    feedforward=None,
+    hold: str = "foh",
 ):
     r"""`exact_cost` for a batch of designs, particle axis last, without LAPACK.
 
@@ -605,14 +635,20 @@ def exact_cost_batched(
     else:
         Ez = _bmm(F1, H)
     F = jnp.concatenate(
-        [jnp.concatenate([E, Ez], axis=1),
-         jnp.concatenate([jnp.zeros((ne, n, P), dtype), Phi], axis=1)], axis=0
+        [
+            jnp.concatenate([E, Ez], axis=1),
+            jnp.concatenate([jnp.zeros((ne, n, P), dtype), Phi], axis=1),
+        ],
+        axis=0,
     )
     Ce = jnp.concatenate([C, _bmm(D, H)], axis=1)
     Cu = jnp.concatenate([-K, _bmm(N, H)], axis=1)
     M = _bmm(_bmm(_bT(Ce), Q_y), Ce) + _bmm(_bmm(_bT(Cu), R_u), Cu)
-    x0 = jnp.zeros((n, P), dtype) if x0 is None else jnp.broadcast_to(
-        jnp.asarray(x0, dtype).reshape(n, -1), (n, P))
+    x0 = (
+        jnp.zeros((n, P), dtype)
+        if x0 is None
+        else jnp.broadcast_to(jnp.asarray(x0, dtype).reshape(n, -1), (n, P))
+    )
     y = jnp.concatenate([x0, jnp.broadcast_to(signal.xi0[:, None], (ne, P))], axis=0)[:, None]
     acc = jnp.zeros((P,), dtype)
     G, m = F, n_samples

@@ -473,8 +473,8 @@ def pareto_figure(front: ParetoFront, trials: TrialPoints | None = None, *, chos
     """Figure of the front: ISE vs stiffness and peak force vs ISE (matplotlib `Figure`).
 
     Safe designs are filled circles coloured by peak interaction force, unsafe ones grey
-    crosses, non-dominated ones ringed; the paper's trials are squares (red edge when
-    outside the envelope); `chosen` `(k N/m, ise, peak N)` a star.
+    crosses, non-dominated ones ringed; the paper's trials are blue diamonds (safe) or red
+    squares (outside the envelope); `chosen` `(k N/m, ise, peak N)` a star.
     """
     import matplotlib
 
@@ -496,14 +496,25 @@ def pareto_figure(front: ParetoFront, trials: TrialPoints | None = None, *, chos
     if trials is not None:
         tk = np.asarray(trials.stiffness) / 1e3
         tJ, tF, tok = np.asarray(trials.ise), np.asarray(trials.peak_force), np.asarray(trials.ok)
+        notes = []
         for i in range(tk.shape[0]):
             lab = f"T{i + 1}: {tk[i]:.0f} N/mm, {float(trials.speed_rpm[i]):.0f} rpm"
+            lab += "" if tok[i] else " (unsafe)"
             kw = dict(
-                marker="s", s=60, facecolors="w", edgecolors="tab:red" if not tok[i] else "tab:blue"
+                marker="s" if not tok[i] else "D",
+                s=60 if not tok[i] else 40,
+                facecolors="w",
+                edgecolors="tab:red" if not tok[i] else "tab:blue",
             )
             ax1.scatter([tk[i]], [tJ[i]], **kw)
             ax2.scatter([tJ[i]], [tF[i]], **kw)
-            ax1.annotate(lab, (tk[i], tJ[i]), fontsize=7, xytext=(4, 4), textcoords="offset points")
+            ax1.annotate(
+                f"T{i + 1}", (tk[i], tJ[i]), fontsize=7, textcoords="offset points",
+                xytext=(6 if i % 2 else -16, -10),
+            )  # fmt: skip
+            notes.append(lab)
+        ax1.text(0.98, 0.7, "\n".join(notes), transform=ax1.transAxes, fontsize=7,
+                 ha="right", va="top")  # fmt: skip
     if chosen is not None:
         ck, cJ, cF = chosen
         ax1.scatter([ck / 1e3], [cJ], marker="*", s=200, c="tab:orange", label="chosen")

@@ -143,7 +143,7 @@ class SafetyReport(eqx.Module):
     `stable` (bool), `margins` `(8,)` in the order of `CONSTRAINTS` (`>= 0` safe),
     `limits` (the resolved `SafetyLimits`).
 
-    **Properties:** `ok` (every margin `>= 0`, values finite), `violations` (names of the
+    **Properties:** `ok` (every margin `>= 0`; NaN fails), `violations` (names of the
     violated constraints; eager), `as_dict()`.
     """
 
@@ -161,7 +161,7 @@ class SafetyReport(eqx.Module):
 
     @property
     def ok(self) -> Bool[Array, "..."]:
-        return jnp.all((self.margins >= 0) & jnp.isfinite(self.margins), axis=-1)
+        return jnp.all(self.margins >= 0, axis=-1)  # NaN fails; +inf (not checked) passes
 
     @property
     def violations(self) -> list[str]:
@@ -171,7 +171,7 @@ class SafetyReport(eqx.Module):
             raise ValueError(
                 f"`violations` needs an unbatched report; margins have shape {m.shape}"
             )
-        return [name for name, v in zip(CONSTRAINTS, m) if not (np.isfinite(v) and v >= 0)]
+        return [name for name, v in zip(CONSTRAINTS, m) if not v >= 0]
 
     def as_dict(self) -> dict:
         d = {

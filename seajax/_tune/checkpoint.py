@@ -77,7 +77,9 @@ def load_checkpoint(path: str | os.PathLike, like: Any) -> Any:
             a = data[name]
             if name.startswith("key_"):
                 if not _is_typed_key(leaf):
-                    raise ValueError(f"checkpoint leaf {name} is a typed key; the template's is not")
+                    raise ValueError(
+                        f"checkpoint leaf {name} is a typed key; the template's is not"
+                    )
                 out.append(jr.wrap_key_data(jnp.asarray(a), impl=jr.key_impl(leaf)))
                 continue
             ref = np.asarray(leaf)
@@ -177,4 +179,3 @@ def pso_resumable(
         stopped_early=jnp.asarray(False),
         state=state,
     )
-

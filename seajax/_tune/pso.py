@@ -176,7 +176,9 @@ def pso_init(
         try:
             p = np.asarray(position)
             if not (np.all(p >= np.asarray(lower)) and np.all(p <= np.asarray(upper))):
-                raise ValueError("`init_position` must lie within [lower, upper]; got points outside")
+                raise ValueError(
+                    "`init_position` must lie within [lower, upper]; got points outside"
+                )
         except jax.errors.TracerArrayConversionError:  # pragma: no cover
             pass
     vmin, vmax = (0.0, 1.0) if velocity_clamp is None else velocity_clamp
@@ -409,8 +411,13 @@ def pso_run(
     if not isinstance(n_steps, int | np.integer) or n_steps < 0:
         raise ValueError(f"`n_steps` must be a non-negative int; got {n_steps!r}")
     opts = dict(
-        w=w, c1=c1, c2=c2, bounds=bounds, velocity_clamp=velocity_clamp,
-        w_schedule=w_schedule, tol=tol,
+        w=w,
+        c1=c1,
+        c2=c2,
+        bounds=bounds,
+        velocity_clamp=velocity_clamp,
+        w_schedule=w_schedule,
+        tol=tol,
     )
     if n_steps == 0:
         return state, jnp.zeros((0,), state.best_fitness.dtype), jnp.zeros((), jnp.int32)
@@ -477,13 +484,28 @@ def pso(
     if tol is not None and not (isinstance(tol, float | int) and tol >= 0):
         raise ValueError(f"`tol` must be a non-negative float or None; got {tol!r}")
     state = pso_init(
-        lower, upper, key=key, n_particles=n_particles, velocity_clamp=velocity_clamp,
+        lower,
+        upper,
+        key=key,
+        n_particles=n_particles,
+        velocity_clamp=velocity_clamp,
         init_position=init_position,
     )
     state, history, n_done = pso_run(
-        fitness, state, n_iters, args=args, w=w, c1=c1, c2=c2, bounds=bounds,
-        velocity_clamp=velocity_clamp, w_schedule=w_schedule, tol=tol, patience=patience,
-        vectorized=vectorized, batch_size=batch_size,
+        fitness,
+        state,
+        n_iters,
+        args=args,
+        w=w,
+        c1=c1,
+        c2=c2,
+        bounds=bounds,
+        velocity_clamp=velocity_clamp,
+        w_schedule=w_schedule,
+        tol=tol,
+        patience=patience,
+        vectorized=vectorized,
+        batch_size=batch_size,
     )
     return PSOResult(
         best_position=state.best_position,

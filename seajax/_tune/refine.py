@@ -14,6 +14,7 @@ cost changes by less than `tol` (relative) for `patience` steps, the gradient is
 from __future__ import annotations
 
 from collections.abc import Callable
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -101,8 +102,15 @@ def _refine_loop(fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper
     gn = jnp.sqrt(jnp.sum(g**2))
     converged = ((stall >= patience) | (gn <= gtol)) & ~bad
     return RefineResult(
-        x=best_x, cost=best_f, history=hist, n_steps=i, n_evaluations=nev, x0=x0, cost0=f0,
-        converged=converged, failed=bad,
+        x=best_x,
+        cost=best_f,
+        history=hist,
+        n_steps=i,
+        n_evaluations=nev,
+        x0=x0,
+        cost0=f0,
+        converged=converged,
+        failed=bad,
     )
 
 
@@ -196,8 +204,8 @@ def refine_lqr(
         raise ValueError(f"`p0` must have shape ({task.n_dims},); got {p0.shape}")
     x0 = jnp.log10(p0) if task.parametrisation == "paper" else p0
     fn = _LogCost(task=task, path=cost)
-    res = refine(fn, x0, optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol,
-                 patience=patience)
+    res = refine(
+        fn, x0, optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol, patience=patience
+    )
     p = 10.0**res.x if task.parametrisation == "paper" else res.x
     return p, res
-

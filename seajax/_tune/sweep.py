@@ -73,7 +73,10 @@ class batched_fitness(eqx.Module):
         Xp = jnp.concatenate([X, jnp.repeat(X[-1:], pad, axis=0)], axis=0) if pad else X
         name = mesh.axis_names[0]
         f = jax.shard_map(
-            local, mesh=mesh, in_specs=PartitionSpec(name), out_specs=PartitionSpec(name),
+            local,
+            mesh=mesh,
+            in_specs=PartitionSpec(name),
+            out_specs=PartitionSpec(name),
             check_vma=False,
         )
         return f(Xp)[:n]

@@ -27,11 +27,11 @@ import dataclasses
 import math
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._control.closed_loop import ForearmLoad, Scenario, StateFeedback, StepReference, closed_loop
 from .._control.exact_cost import (
     ExoSignal,
     care_batched,
@@ -40,7 +40,6 @@ from .._control.exact_cost import (
     sine_signal,
     step_signal,
 )
-from .._control.closed_loop import ForearmLoad, Scenario, StateFeedback, StepReference, closed_loop
 from .._control.lqr import lqr
 from .._params import SEAParams
 from .._plant.linear import linear_model
@@ -60,7 +59,10 @@ class LQRTask(eqx.Module):
     $e = x_2 - r$, `signal` (`ExoSignal` of `w`), `dt` (s), `effort_weight` (s^-1 N^-2
     scaled: the `1e-9` of the task), `r_scale` (`R = r_w r_scale`), `n_samples` and
     `parametrisation` (static); `params` and `scenario` (the same job for
-    `seajax.closed_loop`, used by `cost_closed_loop`).
+    `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
+    inside `fitness_batch`'s sign iteration: `"lapack"` (one batched LU per iteration;
+    measured about 4x faster than `"sweep"` for a 10-particle swarm on a 2-core CPU) or
+    `"sweep"` (plain `jnp`, no LAPACK).
     """
 
     A: Float[Array, "n n"]
@@ -76,6 +78,7 @@ class LQRTask(eqx.Module):
     scenario: Scenario
     n_samples: int = eqx.field(static=True)
     parametrisation: str = eqx.field(static=True, default="paper")
+    linsolve: str = eqx.field(static=True, default="lapack")
 
     @property
     def n_dims(self) -> int:
@@ -121,8 +124,10 @@ class LQRTask(eqx.Module):
             C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(self.B_u.shape[1]),
         )  # fmt: skip
 
-    def cost_closed_loop(self, K: Float[Array, "m n"], *, method: str = "diffrax") -> Float[Array, ""]:
-        """The task cost of `K` from the control core's `seajax.closed_loop` (diffrax or exact scan).
+    def cost_closed_loop(
+        self, K: Float[Array, "m n"], *, method: str = "diffrax"
+    ) -> Float[Array, ""]:
+        """The task cost of `K` by the control core's `seajax.closed_loop` (diffrax/scan).
 
         The general path (any plant the closed loop supports); on the linear plant it
         agrees with `cost` (the exact fast path) to the integrator's tolerance.
@@ -146,8 +151,9 @@ class LQRTask(eqx.Module):
     def fitness_batch(self, P: Float[Array, "particles n_dims"]) -> Float[Array, " particles"]:
         """Fitness of a whole swarm `(n_particles, n_dims)` at once (`vectorized=True`).
 
-        The batched fast path: `care_batched` and `exact_cost_batched` with the
-        particle axis last, plain `jnp`, no LAPACK. Agrees with `fitness` to rounding.
+        The batched fast path: `care_batched` (inverse by `self.linsolve`) and
+        `exact_cost_batched` (plain `jnp`) with the particle axis last. Agrees with
+        `fitness` to rounding.
         """
         P = jnp.asarray(P, self.A.dtype)
         if P.ndim != 2 or P.shape[1] != self.n_dims:
@@ -157,10 +163,10 @@ class LQRTask(eqx.Module):
             Q = P[:, 0][None, None, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
             R = (P[:, 1] * self.r_scale)[None, None, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
         else:
-            w = 10.0 ** P.T  # (n + m, P)
+            w = 10.0**P.T  # (n + m, P)
             Q = w[:n][None, :, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
             R = (w[n:] * self.r_scale)[None, :, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
-        _, K, status = care_batched(self.A, self.B_u, Q, R)
+        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=self.linsolve)
         J = exact_cost_batched(
             self.A, self.B_u, self.B_w, K, self.signal, dt=self.dt, n_samples=self.n_samples,
             C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),
@@ -257,4 +263,3 @@ def bryson_log_weights(
     rr = -2 * jnp.log10(jnp.asarray(u_max, task.A.dtype)) - jnp.log10(task.r_scale)
     lo, hi = task.with_parametrisation("log_diag").bounds
     return jnp.clip(jnp.concatenate([q, rr[None]]), lo, hi)
-

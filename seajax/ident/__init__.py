@@ -31,6 +31,8 @@ from ._datasets import load_cascaded_tanks as load_cascaded_tanks
 from ._datasets import load_emps as load_emps
 from ._generate import elbow_load as elbow_load
 from ._generate import sea_dataset as sea_dataset
+from ._identify import IdentifyResult as IdentifyResult
+from ._identify import identify as identify
 from ._measured import cascaded_tanks_study as cascaded_tanks_study
 from ._measured import closed_loop_pd as closed_loop_pd
 from ._measured import emps_study as emps_study

@@ -371,6 +371,32 @@ def _with_trainable(model: NNModel, parts):
     return eqx.tree_at(lambda m: (m.mlp, m.linear), model, parts)
 
 
+def _onestep_jacobian(model: NNModel, X) -> Array:
+    """Analytic Jacobian of the one-step residuals (standardised) in `ravel_pytree` order.
+
+    For $z = W_2 \tanh(W_1 x' + b_1) + b_2 + L x$ (one hidden layer): 77 columns for the
+    2-15-2 net. Materialised directly: `jax.jacfwd` would push one tangent per parameter
+    through the network, about 50x slower on CPU for this size.
+    """
+    xn = (X - model.x_mean) / model.x_std
+    xi = xn if model.n_mlp_in < 0 else xn[:, : model.n_mlp_in]
+    l1, l2 = model.mlp.layers
+    H = jnp.tanh(xi @ l1.weight.T + l1.bias)
+    G = 1.0 - H**2
+    n, n_out = X.shape[0], l2.weight.shape[0]
+    eye = jnp.eye(n_out, dtype=X.dtype)
+    gw = G[:, None, :] * l2.weight[None, :, :]  # (n, out, hidden)
+    parts = [
+        (gw[:, :, :, None] * xi[:, None, None, :]).reshape(n, n_out, -1),  # W1, row-major
+        gw,  # b1
+        (eye[None, :, :, None] * H[:, None, None, :]).reshape(n, n_out, -1),  # W2
+        jnp.broadcast_to(eye, (n, n_out, n_out)),  # b2
+    ]
+    if model.linear is not None:
+        parts.append((eye[None, :, :, None] * xn[:, None, None, :]).reshape(n, n_out, -1))
+    return jnp.concatenate(parts, axis=2).reshape(n * n_out, -1)
+
+
 def _residuals(model: NNModel, X, T, sims, kind: str):
     """Training/validation residuals in standardised output units."""
     if kind == "one-step":
@@ -421,7 +447,11 @@ def _train_lm(
         theta, mu = s["theta"], s["mu"]
         r = resid(theta)
         cost = jnp.sum(r**2)
-        J = jax.jacfwd(resid)(theta)
+        if loss == "one-step" and len(model.mlp.layers) == 2:
+            J = _onestep_jacobian(net(theta), data["X"]) / 1.0
+            J = jnp.concatenate([J, jnp.sqrt(weight_decay * n_res) * jnp.eye(P, dtype=J.dtype)])
+        else:
+            J = jax.jacfwd(resid)(theta)
         g = J.T @ r
         H = J.T @ J
 

@@ -2,6 +2,8 @@
 
 Run: `python -m pytest benchmarks/bench_ident.py --benchmark-enable -q` (a few minutes).
 
+`compile_s` is the first call's time minus the best later run (the jitted NN trainer
+is specialised on the epoch count, so its compile cannot be timed apart from a run).
 Peak memory is measured with `tracemalloc` (NumPy's allocations are traced; JAX's device
 buffers are not, so it is reported for the NumPy parts only: n4sid and nfoursid).
 """
@@ -70,7 +72,7 @@ def test_n4sid_vs_nfoursid(benchmark, n):
 
     t0 = time.perf_counter()
     m = ours()  # first call includes the JAX compile of the result's methods (none here)
-    compile_s = time.perf_counter() - t0
+    first_call_s = time.perf_counter() - t0  # compile (if any) + one run
     _, t_ours_mem, mem_ours = _peak(ours)
     try:
         ss_peer, t_peer, mem_peer = _peak(peer)
@@ -90,7 +92,8 @@ def test_n4sid_vs_nfoursid(benchmark, n):
     benchmark.extra_info.update(
         ratio=None if t_peer is None else t_peer / t_ours,
         peer="nfoursid 1.x (NFourSID, same block rows and order)",
-        compile_s=compile_s,
+        compile_s=max(first_call_s - t_ours, 0.0),
+        first_call_s=first_call_s,
         device=jax.devices()[0].platform,
         dtype="float64",
         n_samples=n,
@@ -120,7 +123,7 @@ def test_armax_vs_sarimax(benchmark):
 
     t0 = time.perf_counter()
     m = ours()
-    compile_s = time.perf_counter() - t0
+    first_call_s = time.perf_counter() - t0  # compile (if any) + one run
     exog = np.stack([y[1 : n - 1], y[: n - 2], u[1 : n - 1], u[: n - 2]], 1)
 
     def peer():
@@ -133,7 +136,8 @@ def test_armax_vs_sarimax(benchmark):
     benchmark.extra_info.update(
         ratio=t_peer / t_ours,
         peer="statsmodels SARIMAX(0,0,2) with exog = lagged y, u (exact MLE)",
-        compile_s=compile_s,
+        compile_s=max(first_call_s - t_ours, 0.0),
+        first_call_s=first_call_s,
         device=jax.devices()[0].platform,
         dtype="float64",
         n_samples=n,
@@ -182,7 +186,7 @@ def test_nn_3000_lm_epochs(benchmark):
 
     t0 = time.perf_counter()
     f = ours()
-    compile_s = time.perf_counter() - t0
+    first_call_s = time.perf_counter() - t0  # compile (if any) + one run
     epochs = int(f.epochs_run)
     benchmark.pedantic(ours, rounds=1, iterations=1)
     t_ours = benchmark.stats.stats.min
@@ -210,17 +214,19 @@ def test_nn_3000_lm_epochs(benchmark):
 
     def peer():
         return scipy.optimize.least_squares(
-            resid, th0, jac=jac, method="lm", max_nfev=3000, ftol=1e-15, xtol=1e-15, gtol=1e-15
+            resid, th0, jac=jac, method="lm", max_nfev=500, ftol=1e-15, xtol=1e-15, gtol=1e-15
         )
 
     t0 = time.perf_counter()
     r = peer()
     t_peer = time.perf_counter() - t0
-    # compare per epoch (MINPACK counts residual evaluations; each LM epoch here does >= 1)
+    # per epoch: MINPACK counts residual evaluations (500 here, scaled), each with about one
+    # Jacobian; a seajax LM epoch is one Jacobian plus >= 1 residual evaluations
     benchmark.extra_info.update(
         ratio=(t_peer / max(r.nfev, 1)) / (t_ours / max(epochs, 1)),
         peer="scipy least_squares(method='lm', MINPACK, analytic NumPy Jacobian), per epoch",
-        compile_s=compile_s,
+        compile_s=max(first_call_s - t_ours, 0.0),
+        first_call_s=first_call_s,
         device=jax.devices()[0].platform,
         dtype="float64",
         epochs_seajax=epochs,

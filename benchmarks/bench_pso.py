@@ -21,7 +21,6 @@ import subprocess
 import sys
 import time
 
-import seajax  # noqa: I001  (first: sets the XLA flag before JAX starts)
 import control
 import jax
 import jax.numpy as jnp
@@ -30,6 +29,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 from pyswarms.single import GlobalBestPSO
+
+import seajax  # noqa: I001  (first: sets the XLA flag before JAX starts)
 
 jax.config.update("jax_enable_x64", True)  # the task is defined in float64
 
@@ -44,8 +45,14 @@ def _plant():
     M1 = M2 = M3 = 0.2
     k, C1, C2 = 50e3, 0.01, 0.01
     mo = M2 + M3
-    A = np.array([[0, 1, 0, 0], [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
-                  [0, 0, 0, 1], [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo]])
+    A = np.array(
+        [
+            [0, 1, 0, 0],
+            [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
+            [0, 0, 0, 1],
+            [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo],
+        ]
+    )
     Aa = np.zeros((5, 5))
     Aa[:4, :4] = A
     Aa[4, 2] = 1
@@ -79,8 +86,12 @@ def numpy_fitness(X):
     """Best-effort batched NumPy/SciPy: SciPy CARE + expm per particle, batched recurrence."""
     P = X.shape[0]
     n = 5
-    Ad, B0, B1, K = (np.empty((P, n, n)), np.empty((P, n, 2)), np.empty((P, n, 2)),
-                     np.empty((P, 1, n)))
+    Ad, B0, B1, K = (
+        np.empty((P, n, n)),
+        np.empty((P, n, 2)),
+        np.empty((P, n, 2)),
+        np.empty((P, 1, n)),
+    )
     ok = np.ones(P, bool)
     for i, (q, rw) in enumerate(X):
         try:
@@ -101,8 +112,11 @@ def numpy_fitness(X):
     u2 = np.einsum("pij,pj->pi", K, s)[:, 0] ** 2
     Wt = W.T
     for k in range(W.shape[1] - 1):
-        s = (np.einsum("pij,pj->pi", Ad, s) + np.einsum("pij,j->pi", B0, Wt[k])
-             + np.einsum("pij,j->pi", B1, Wt[k + 1]))
+        s = (
+            np.einsum("pij,pj->pi", Ad, s)
+            + np.einsum("pij,j->pi", B0, Wt[k])
+            + np.einsum("pij,j->pi", B1, Wt[k + 1])
+        )
         e2 += (s[:, 2] - Wt[k + 1, 0]) ** 2
         u2 += np.einsum("pij,pj->pi", K, s)[:, 0] ** 2
     J = 1e-3 * (e2 + 1e-9 * u2)
@@ -116,13 +130,21 @@ def _peer(fitness, iters):
     best, _ = opt.optimize(fitness, iters, verbose=False)
     dt = time.perf_counter() - t0
     per_eval = dt / (N_PARTICLES * iters)
-    return dict(time=dt, per_eval=per_eval, extrapolated=per_eval * N_PARTICLES * N_ITERS,
-                best=float(best), evals_per_s=1.0 / per_eval)
+    return dict(
+        time=dt,
+        per_eval=per_eval,
+        extrapolated=per_eval * N_PARTICLES * N_ITERS,
+        best=float(best),
+        evals_per_s=1.0 / per_eval,
+    )
 
 
 @pytest.fixture(scope="module")
 def peers():
-    return {"control": _peer(control_fitness, PEER_ITERS), "numpy": _peer(numpy_fitness, NUMPY_ITERS)}
+    return {
+        "control": _peer(control_fitness, PEER_ITERS),
+        "numpy": _peer(numpy_fitness, NUMPY_ITERS),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -132,8 +154,15 @@ def task():
 
 def _run(task, key):
     lo, hi = task.bounds
-    r = seajax.pso(task.fitness_batch, lo, hi, key=key, n_particles=N_PARTICLES, n_iters=N_ITERS,
-                   vectorized=True)
+    r = seajax.pso(
+        task.fitness_batch,
+        lo,
+        hi,
+        key=key,
+        n_particles=N_PARTICLES,
+        n_iters=N_ITERS,
+        vectorized=True,
+    )
     return jax.block_until_ready(r)
 
 
@@ -149,11 +178,13 @@ def test_bench_pso_paper_task(benchmark, task, peers):
     benchmark.extra_info.update(
         ratio=pc["extrapolated"] / t_run,
         ratio_numpy=pn["extrapolated"] / t_run,
-        peer=(f"pyswarms + python-control (lqr + forced_response), timed on {N_PARTICLES}x"
-              f"{PEER_ITERS} ({pc['time']:.2f} s, {pc['evals_per_s']:.0f} evals/s) and "
-              f"extrapolated to {N_PARTICLES}x{N_ITERS}: {pc['extrapolated']:.1f} s; batched "
-              f"NumPy/SciPy timed on {N_PARTICLES}x{NUMPY_ITERS}, extrapolated "
-              f"{pn['extrapolated']:.2f} s"),
+        peer=(
+            f"pyswarms + python-control (lqr + forced_response), timed on {N_PARTICLES}x"
+            f"{PEER_ITERS} ({pc['time']:.2f} s, {pc['evals_per_s']:.0f} evals/s) and "
+            f"extrapolated to {N_PARTICLES}x{N_ITERS}: {pc['extrapolated']:.1f} s; batched "
+            f"NumPy/SciPy timed on {N_PARTICLES}x{NUMPY_ITERS}, extrapolated "
+            f"{pn['extrapolated']:.2f} s"
+        ),
         compile_s=t_first - t_run,
         run_s=t_run,
         evals_per_s=n_ev / t_run,
@@ -168,8 +199,9 @@ def test_bench_pso_paper_task(benchmark, task, peers):
 
 def test_bench_fitness_throughput_10k(benchmark, task):
     X = jr.uniform(jr.PRNGKey(2), (10_000, 2), minval=1.0, maxval=100.0)
-    f = jax.jit(lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True,
-                                                 batch_size=1000))
+    f = jax.jit(
+        lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True, batch_size=1000)
+    )
     t0 = time.perf_counter()
     jax.block_until_ready(f(X))
     t_first = time.perf_counter() - t0
@@ -177,8 +209,12 @@ def test_bench_fitness_throughput_10k(benchmark, task):
     t_run = benchmark.stats.stats.min
     per_s = X.shape[0] / t_run
     benchmark.extra_info.update(
-        ratio=per_s / 200.0, peer="python-control lqr + forced_response, ~200 evaluations/s",
-        compile_s=t_first - t_run, evals_per_s=per_s, device=DEVICE, dtype=DTYPE,
+        ratio=per_s / 200.0,
+        peer="python-control lqr + forced_response, ~200 evaluations/s",
+        compile_s=t_first - t_run,
+        evals_per_s=per_s,
+        device=DEVICE,
+        dtype=DTYPE,
         n_devices=len(jax.devices()),
     )
     assert bool(jnp.all(jnp.isfinite(out)))
@@ -199,8 +235,13 @@ print("COLD", time.perf_counter() - t0, float(r.best_fitness))
 
 def test_bench_cold_start(benchmark, peers):
     def cold():
-        out = subprocess.run([sys.executable, "-c", COLD], capture_output=True, text=True,
-                             timeout=600, env=dict(os.environ))
+        out = subprocess.run(
+            [sys.executable, "-c", COLD],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env=dict(os.environ),
+        )
         line = [ln for ln in out.stdout.splitlines() if ln.startswith("COLD")][0]
         return float(line.split()[1])
 
@@ -210,8 +251,13 @@ def test_bench_cold_start(benchmark, peers):
     peer_import = time.perf_counter() - t0
     peer_total = peer_import + peers["control"]["extrapolated"]
     benchmark.extra_info.update(
-        ratio=peer_total / t, seajax_cold_s=t, peer_cold_s=peer_total,
-        peer=("pyswarms + python-control: import + run extrapolated from "
-              f"{N_PARTICLES}x{PEER_ITERS}"),
-        compile_s=float("nan"), device=DEVICE, dtype=DTYPE,
+        ratio=peer_total / t,
+        seajax_cold_s=t,
+        peer_cold_s=peer_total,
+        peer=(
+            f"pyswarms + python-control: import + run extrapolated from {N_PARTICLES}x{PEER_ITERS}"
+        ),
+        compile_s=float("nan"),
+        device=DEVICE,
+        dtype=DTYPE,
     )

@@ -62,7 +62,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         js = Path(tmp) / "bench.json"
         cmd = [sys.executable, "-m", "pytest", str(HERE), "--benchmark-enable",
-               "--benchmark-only", f"--benchmark-json={js}", "-q", "-p", "no:cacheprovider"]
+               "--benchmark-only", f"--benchmark-json={js}", "-q", "-p", "no:cacheprovider",
+               "-n", "0"]
         if args.k:
             cmd += ["-k", args.k]
         rc = subprocess.call(cmd, cwd=HERE.parent)

@@ -274,19 +274,28 @@ arx = ident.arx(tr, na=4, nb=4, detrend=True)
 c_arx = ident.compare(arx, te, horizon=None, init_samples=15)
 print("cascaded tanks, linear ARX(4,4) free run: RMSE %.3f V, fit %.1f %%"
       % (float(c_arx.scores.rmse[0]), float(c_arx.scores.fit[0])))
-"""),
-    ("code", """
-fit = ident.nn(tr, va, structure="narx", na=2, nb=2, hidden=15, epochs=100 if QUICK else 1000,
-               key=jr.PRNGKey(0))
-c_nn = ident.compare(fit.model, te, horizon=None, init_samples=15)
-print("cascaded tanks, NARX network free run: RMSE %.3f V, fit %.1f %%"
-      % (float(c_nn.scores.rmse[0]), float(c_nn.scores.fit[0])))
-print("published (validation record): linear ARX ~0.69 V, polynomial NARX ~0.41 V, GRU ~0.40 V")
 fig, ax = plt.subplots(figsize=(7, 3))
 ax.plot(np.asarray(te.y)[:, 0], "k", lw=1, label="measured")
-ax.plot(np.asarray(c_arx.yhat)[:, 0], label="ARX")
-ax.plot(np.asarray(c_nn.yhat)[:, 0], label="NARX net")
+ax.plot(np.asarray(c_arx.yhat)[:, 0], label="ARX(4,4), free run")
 ax.set_xlabel("sample (4 s)"); ax.set_ylabel("level (V)"); ax.legend(); plt.show()
+"""),
+    ("md", """
+## All families, chosen on the validation block
+
+`cascaded_tanks_study` fits ARX, ARMAX, N4SID and NARX networks (several configurations
+and seeds, Levenberg-Marquardt on the free-run simulation error, early stopping on the
+validation block), picks each family's member by its validation free-run RMSE, and scores
+it on the held-back last block. Honest result: on this split the network wins on the
+validation block but **not** on the test block, whose pump input drops far below
+anything in the estimation data (the network extrapolates worse than the linear model).
+"""),
+    ("code", """
+study = ident.cascaded_tanks_study(key=jr.PRNGKey(0), n_seeds=1 if QUICK else 3)
+print(f"{'family':8s} {'validation RMSE (V)':>20s} {'test RMSE (V)':>14s} {'test fit %':>11s}")
+for fam in ("arx", "armax", "n4sid", "nn"):
+    r = study[fam]
+    print(f"{fam:8s} {r['val']:20.3f} {r['test']:14.3f} {r['test_fit']:11.1f}")
+print("published free-run RMSE on the benchmark's own validation record:", study["published_rmse_V"])
 """),
     ("md", """
 ## EMPS: the drive runs in closed loop

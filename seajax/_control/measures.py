@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from jax.scipy.linalg import expm
 from jaxtyping import Array, Float
 
+from .._plant.discretize import balance
 from .riccati import solve_continuous_lyapunov
 
 __all__ = [
@@ -216,30 +217,10 @@ def ise_lyapunov(
     P = solve_continuous_lyapunov(A_cl.T, -C.T @ C)
     if T is None:
         return s0 @ P @ s0
-    Ab, d = _balance(A_cl)
+    d = balance(A_cl)
+    Ab = A_cl * d[None, :] / d[:, None]
     Phi = d[:, None] * expm(Ab * T) / d[None, :]  # D expm(D^-1 A D T) D^-1
     return s0 @ (P - Phi.T @ P @ Phi) @ s0
-
-
-def _balance(A, sweeps: int = 8):
-    """Diagonal similarity `D^-1 A D` (powers of 2, Parlett-Reinsch); returns it and `diag(D)`.
-
-    JAX's `expm` overflows on badly scaled non-normal matrices (a closed loop mixing metres
-    and integrator states, `|A T|` ~ 1e6); balancing first keeps it finite (SciPy's
-    `expm` does the equivalent internally).
-    """
-    n = A.shape[0]
-    d = jnp.ones(n, A.dtype)
-    eye = jnp.eye(n, dtype=bool)
-    for _ in range(sweeps):
-        for i in range(n):
-            off = jnp.where(eye, 0.0, jnp.abs(A))
-            c, r = jnp.sum(off[:, i]), jnp.sum(off[i, :])
-            ok = (c > 0) & (r > 0)
-            f = jnp.where(ok, jnp.exp2(jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0)))), 1.0)
-            A = A.at[:, i].multiply(f).at[i, :].divide(f)
-            d = d.at[i].multiply(f)
-    return A, d
 
 
 class CostMeasures(eqx.Module):

@@ -352,31 +352,9 @@ def _lqg_stepper_field(t, s, args):
     return jnp.concatenate([dz, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
 
 
-def _balance(A: Array, n_iter: int = 8) -> Array:
-    """Osborne balancing: powers of two `d` with `diag(d)^-1 A diag(d)` of even row/column
-    norms (exact similarity). Gains near 1e8 N/m beside unit entries otherwise push
-    `expm` past its 16 squarings (`jax.scipy.linalg.expm` then returns NaN)."""
-    A = jax.lax.stop_gradient(A)
-    n = A.shape[0]
-    off = A * (1 - jnp.eye(n, dtype=A.dtype))
-
-    def body(_, d):
-        M = off * d[None, :] / d[:, None]
-        c = jnp.sqrt(jnp.sum(M**2, axis=0))
-        r = jnp.sqrt(jnp.sum(M**2, axis=1))
-        f = jnp.where((c > 0) & (r > 0), jnp.sqrt(r / jnp.where(c > 0, c, 1.0)), 1.0)
-        return d * jnp.exp2(jnp.round(jnp.log2(f)))
-
-    return jax.lax.fori_loop(0, n_iter, body, jnp.ones(n, A.dtype))
-
-
 def _balanced_c2d(A, B, dt):
-    """`c2d(A, B, dt, method="foh")` computed on the balanced system and mapped back."""
-    d = _balance(A)
-    At = A * d[None, :] / d[:, None]
-    Bt = B / d[:, None]
-    Ad, B0, B1 = c2d(At, Bt, dt, method="foh")
-    return Ad * d[:, None] / d[None, :], B0 * d[:, None], B1 * d[:, None]
+    """`c2d(A, B, dt, method="foh")` (which balances the matrix before `expm`)."""
+    return c2d(A, B, dt, method="foh")
 
 
 def lqg_closed_loop(

@@ -234,7 +234,8 @@ def stage_table7(ctx: Context) -> None:
         st = r["settling s"]
         rows.append([r["plant"], r["scenario"], r["controller"], r["ISE"], r["weighted sum"],
                      r["overshoot %"], "not settled" if not math.isfinite(st) else st,
-                     r["effort N^2 s"], r["peak force N"]])
+                     r["effort N^2 s"], r["peak force N"],
+                     "yes" if r["safe"] else "**NO**: " + ", ".join(r["violations"])])
     best = {k: v["fitness"] for k, v in res.tuning.items()}
     checks = [
         ("PSO-LQR (paper) vs LQR (identity), same parametrisation",
@@ -260,9 +261,13 @@ def stage_table7(ctx: Context) -> None:
         "settling at the horizon). On the stepper plant the same weights design the gain on "
         "the torque-mode linearisation and the motor force saturates at the drive's stall "
         "force: gains tuned on the unconstrained linear model with a tiny effort weight "
-        "saturate the real drive, which the table shows.\n\n"
+        "saturate the real drive, which the table shows. Every response is checked against "
+        "the safety envelope (`seajax.safety_report`: interaction force, spring deflection, "
+        "stroke, motor speed, force and voltage saturation, bandwidth); violations are "
+        "named.\n\n"
         + md_table(["plant", "scenario", "controller", "ISE (m^2 s)", "weighted sum",
-                    "overshoot %", "settling (s)", "effort (N^2 s)", "peak force (N)"], rows)
+                    "overshoot %", "settling (s)", "effort (N^2 s)", "peak force (N)",
+                    "safety envelope"], rows)
         + "".join(f"\n\n![Fig. 11 {pl}](figures/fig11_{pl}.png)" for pl in res.traces)
     )
     ctx.results["table7"]["checks"] = {c: bool(ok) for c, ok in checks}

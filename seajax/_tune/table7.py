@@ -196,13 +196,17 @@ def table7(
                 jnp.isfinite(m.settling_time), m.settling_time, horizon_s))
                 for c, (_, m) in results.items()}
             base = censor["LQR (Bryson)"]
+            from .._design.safety import safety_report
+
             for cname, (cl, m) in results.items():
+                safe = safety_report(cl, params)
                 rows.append({
                     "plant": plant, "scenario": sname, "controller": cname,
                     "ISE": float(m.ise), "weighted sum": float(weighted_sum(censor[cname], base)),
                     "overshoot %": float(m.overshoot), "settling s": float(m.settling_time),
                     "effort N^2 s": float(m.effort), "peak force N": float(m.peak_force),
                     "peak deflection mm": float(m.peak_deflection) * 1e3,
+                    "safe": bool(safe.ok), "violations": safe.violations,
                 })  # fmt: skip
             if sname == "forearm":
                 traces[plant] = {c: {"t": np.asarray(cl.ts), "x": np.asarray(cl.x),

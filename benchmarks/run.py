@@ -63,11 +63,11 @@ def main(argv=None) -> int:
         js = Path(tmp) / "bench.json"
         cmd = [sys.executable, "-m", "pytest", str(HERE), "--benchmark-enable",
                "--benchmark-only", f"--benchmark-json={js}", "-q", "-p", "no:cacheprovider",
-               "-n", "0"]
+               "-n", "0", "-o", "python_files=bench_*.py"]
         if args.k:
             cmd += ["-k", args.k]
         rc = subprocess.call(cmd, cwd=HERE.parent)
-        if not js.exists():
+        if not js.exists() or not js.read_text().strip():
             print("no benchmark results were written", file=sys.stderr)
             return rc or 1
         data = json.loads(js.read_text())

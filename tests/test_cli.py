@@ -128,3 +128,19 @@ def test_identify_command_and_its_errors(tmp_path, capsys):
     assert rc == 2 and "--time COLUMN or --dt SECONDS" in capsys.readouterr().err
     rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y", "--dt", "1", "--models", "gp"])
     assert rc == 2 and "`models` must be a non-empty subset" in capsys.readouterr().err
+
+
+def test_tune_command(tmp_path, capsys):
+    cfg = tmp_path / "small.toml"
+    cfg.write_text("[pso]\nn_particles = 6\nn_iters = 30\n")
+    out = tmp_path / "tune.json"
+    rc = cli.main(["tune", "--config", str(cfg), "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "best fitness" in text and "compile" in text
+    res = json.loads(out.read_text())
+    # the benchmark task's reference value at the ridge is 8.5469e-05 and (1, 1) scores
+    # 8.7645e-05 (PSO_LQR_TASK.md): a short swarm lands between them
+    assert 8.5468e-05 <= res["best_fitness"] <= 8.7645e-05
+    assert res["n_evaluations"] == 6 * 30
+    assert all(1.0 <= p <= 100.0 for p in res["best_position"])

@@ -115,10 +115,11 @@ def tune_robust(
 ) -> RobustResult:
     """Tune the log-diagonal LQR weights for the nominal patient and for a population.
 
-    Both PSO runs (same key, same budget) use the `"log_diag"` parametrisation. The
-    nominal run sees only the paper's patient (2.1 kg forearm, 1 s sweep); the robust run
-    minimises `population_cost(..., mode)` over `n_train` sampled patients. Both are then
-    scored on `n_holdout` new patients.
+    Both PSO runs (same budget) use the `"log_diag"` parametrisation. The nominal run sees
+    only the paper's patient (2.1 kg forearm, 1 s sweep); the robust run minimises
+    `population_cost(..., mode)` over `n_train` sampled patients, with the nominal optimum
+    as one of its initial particles (so it is never worse on its own objective). Both are
+    then scored on `n_holdout` new patients.
     """
     params = SEAParams() if params is None else params
     k_train, k_hold, k_pso = jr.split(key, 3)
@@ -137,8 +138,13 @@ def tune_robust(
 
     if mode not in ("mean", "worst"):
         raise ValueError(f"`mode` must be 'mean' or 'worst'; got {mode!r}")
-    res_rob = pso(robust_fit, lo, hi, key=k_pso, n_particles=n_particles, n_iters=n_iters,
-                  vectorized=True)
+    # the robust swarm starts with the nominal optimum among its particles, so the robust
+    # result is never worse than nominal tuning on the robust (training) objective
+    k_init, k_pso2 = jr.split(k_pso)
+    init = jr.uniform(k_init, (n_particles, lo.shape[0]), minval=lo, maxval=hi, dtype=lo.dtype)
+    init = init.at[0].set(res_nom.best_position)
+    res_rob = pso(robust_fit, lo, hi, key=k_pso2, n_particles=n_particles, n_iters=n_iters,
+                  vectorized=True, init_position=init)
     @jax.jit
     def score(P, tasks):  # (2, n_dims) particles -> (patients, 2) costs, the fast path
         return jax.vmap(lambda t: t.fitness_batch(P))(tasks)

@@ -1,9 +1,9 @@
 """The command line: `seajax reproduce --quick` writes every section; error paths exit 2."""
 
 import json
-import tomllib
 
 import pytest
+import tomllib
 
 from seajax import cli
 from seajax._report.config import default_config, load_config, merge_config, to_toml

@@ -2,13 +2,13 @@
 
 import dataclasses
 
-import control
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import pytest
+from _oracles import pso_task_reference
 
 import seajax
 
@@ -39,40 +39,12 @@ def gains():
 SIX = jnp.array(list(TABLE) + [[30.0, 100.0], [1.5, 5.0]], dtype=float)
 
 
-def _reference(q, rw):
-    """python-control: `lqr` on the augmented plant, `forced_response` of the closed loop."""
-    M1 = M2 = M3 = 0.2
-    k, C1, C2 = 50e3, 0.01, 0.01
-    mo = M2 + M3
-    A = np.array(
-        [
-            [0, 1, 0, 0],
-            [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
-            [0, 0, 0, 1],
-            [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo],
-        ]
-    )
-    Aa = np.zeros((5, 5))
-    Aa[:4, :4] = A
-    Aa[4, 2] = 1
-    Ba = np.array([[0], [1 / M1], [0], [0], [0.0]])
-    Bw = np.zeros((5, 2))
-    Bw[3, 1] = 1 / mo
-    Bw[4, 0] = -1
-    K, _, _ = control.lqr(Aa, Ba, q * np.eye(5), rw * 1e-6)
-    t = np.arange(1001) * 1e-3
-    w = np.vstack([0.02 * np.ones_like(t), 2.1 * 9.81 * np.sin(np.pi / 6 + 2 * np.pi / 3 * t)])
-    sys = control.ss(Aa - Ba @ K, Bw, np.vstack([[0, 0, 1, 0, 0], -K]), [[-1, 0], [0, 0]])
-    y = control.forced_response(sys, t, w).outputs
-    return 1e-3 * (np.sum(y[0] ** 2) + 1e-9 * np.sum(y[1] ** 2)), np.asarray(K)
-
-
 def test_reference_values_fast_and_general_paths(task, fast, general, gains):
     got_fast = np.asarray(fast(task, SIX))
     got_gen = np.asarray(general(task, SIX))
     Ks = np.asarray(gains(task, SIX))
     for i, (q, rw) in enumerate(TABLE):
-        ref, K = _reference(q, rw)
+        ref, (_, _, _, K) = pso_task_reference(q, rw)
         np.testing.assert_allclose(got_fast[i], ref, rtol=1e-6)
         np.testing.assert_allclose(got_gen[i], ref, rtol=1e-6)
         np.testing.assert_allclose(got_fast[i], TABLE[(q, rw)], rtol=6e-5)  # 5 digits printed

@@ -126,15 +126,15 @@ def test_errors(lqg):
 
 def test_balanced_discretisation_of_badly_scaled_loops():
     # LQG loops carry gains near 1e8 beside unit entries: expm needs more than its 16
-    # squarings unless the matrix is balanced first (exact similarity, checked vs SciPy)
-    from seajax._design.observer import _balanced_c2d
+    # squarings unless the matrix is balanced first (exact similarity, checked vs SciPy);
+    # `c2d` balances before its matrix exponential
 
     M = np.array([[-3.0, 2.0, 0.5], [-40.0, -6.0, 1.0], [0.0, 5.0, -2.0]])
     D = np.diag([1.0, 1e9, 1e-3])
     A = np.linalg.inv(D) @ M @ D
     B = np.linalg.inv(D) @ np.array([[1.0], [0.5], [2.0]])
     dt = 0.05
-    Ad, B0, B1 = _balanced_c2d(jnp.asarray(A), jnp.asarray(B), dt)
+    Ad, B0, B1 = seajax.c2d(jnp.asarray(A), jnp.asarray(B), dt, method="foh")
     ref = sl.expm(A * dt)
     assert np.allclose(np.asarray(Ad), ref, rtol=1e-11, atol=1e-13 * np.abs(ref).max())
     _, B0r, B1r = seajax.c2d(jnp.asarray(M), jnp.asarray(D @ B), dt, method="foh")

@@ -38,7 +38,7 @@ import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .._params import SEAParams
-from .._plant.discretize import c2d
+from .._plant.discretize import lsim
 from .._plant.linear import linear_model
 from .._plant.signals import SampledInput
 from .lqr import LQRResult, augment_integral, lqr, reference_feedforward
@@ -423,15 +423,7 @@ def closed_loop(
         if method == "exact":
             _check_uniform(ts)
             Acl, Bw = closed_loop_matrices(A, B[:, :1], B[:, 1:], controller)
-            Ad, B0, B1 = c2d(Acl, Bw, ts[1] - ts[0], method="foh")
-
-            def step(s, ww):
-                wk, wk1 = ww
-                sn = Ad @ s + B0 @ wk + B1 @ wk1
-                return sn, sn
-
-            _, ss = jax.lax.scan(step, s0, (W[:-1], W[1:]))
-            S = jnp.concatenate([s0[None], ss], axis=0)
+            S = lsim(Acl, Bw, W, ts[1] - ts[0], x0=s0, hold="foh")
         else:
             from .._plant.simulate import integrate
 

@@ -29,7 +29,7 @@ from jaxtyping import Array, Bool, Complex, Float
 from .._control.closed_loop import ClosedLoopResult, Scenario, StateFeedback, sea_lqr
 from .._control.riccati import RiccatiSolution, care, dare
 from .._params import SEAParams
-from .._plant.discretize import c2d
+from .._plant.discretize import lsim
 from .._plant.linear import linear_model, output_matrices
 from .._plant.signals import SampledInput
 from .safety import _hurwitz
@@ -352,11 +352,6 @@ def _lqg_stepper_field(t, s, args):
     return jnp.concatenate([dz, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
 
 
-def _balanced_c2d(A, B, dt):
-    """`c2d(A, B, dt, method="foh")` (which balances the matrix before `expm`)."""
-    return c2d(A, B, dt, method="foh")
-
-
 def lqg_closed_loop(
     params: SEAParams,
     controller: LQGController,
@@ -432,14 +427,7 @@ def lqg_closed_loop(
         s0 = jnp.concatenate([x0, jnp.zeros(ni, ts.dtype), xh0])
         if method == "exact":
             Acl, Bw = lqg_matrices(lm.A, lm.B_control, lm.B_disturbance, controller)
-            Ad, B0, B1 = _balanced_c2d(Acl, Bw, ts[1] - ts[0])
-
-            def step(s, ww):
-                sn = Ad @ s + B0 @ ww[0] + B1 @ ww[1]
-                return sn, sn
-
-            _, ss = jax.lax.scan(step, s0, (W[:-1], W[1:]))
-            S = jnp.concatenate([s0[None], ss], axis=0)
+            S = lsim(Acl, Bw, W, ts[1] - ts[0], x0=s0, hold="foh")
         else:
             S = integrate(_lqg_linear_field, s0, ts, (lm.A, lm.B, controller, sig, limit),
                           rtol=rtol, atol=atol, max_steps=max_steps)  # fmt: skip

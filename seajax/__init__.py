@@ -44,6 +44,8 @@ from ._control.closed_loop import StrokeReference as StrokeReference
 from ._control.closed_loop import closed_loop as closed_loop
 from ._control.closed_loop import closed_loop_matrices as closed_loop_matrices
 from ._control.closed_loop import sea_lqr as sea_lqr
+from ._control.batched import LQRBatch as LQRBatch
+from ._control.batched import lqr_batched as lqr_batched
 from ._control.lqr import LQRResult as LQRResult
 from ._control.lqr import augment_integral as augment_integral
 from ._control.lqr import dlqr as dlqr

@@ -403,17 +403,40 @@ def _bcast(X, n_batch):
     return jnp.broadcast_to(X, X.shape[:2] + (n_batch,))
 
 
-@eqx.filter_jit
+def pivots_to_permutation(pivots: Array, n: int) -> Array:
+    """The row permutation of LAPACK `getrf` pivots, `(..., n)`, by `n` unrolled swaps.
+
+    `jax.lax.linalg.lu` also returns it, but computes it in an XLA while loop on the
+    CPU (about ten small kernels per row swap, inside every sign iteration); unrolled
+    here, with `lu`'s own permutation left unused (XLA drops that loop), the sign
+    iteration of a 10-particle swarm runs about half as many kernels.
+    """
+    idx = jnp.arange(n, dtype=pivots.dtype)
+    perm = jnp.broadcast_to(idx, pivots.shape[:-1] + (n,))
+    for i in range(pivots.shape[-1]):
+        p = pivots[..., i : i + 1]
+        at_i = perm[..., i : i + 1]
+        at_p = jnp.take_along_axis(perm, p, axis=-1)
+        perm = jnp.where(idx == p, at_i, perm)
+        perm = jnp.where(idx == i, at_p, perm)
+    return perm
+
+
+def lu_inverse(M: Array) -> tuple[Array, Array]:
+    """Inverse and log|det| of `(..., n, n)` matrices: one LAPACK `getrf`, two `trsm`."""
+    n = M.shape[-1]
+    lu, piv, _ = jax.lax.linalg.lu(M)
+    perm = pivots_to_permutation(piv, n)
+    Pb = (perm[..., :, None] == jnp.arange(n)).astype(M.dtype)
+    Y = jax.lax.linalg.triangular_solve(lu, Pb, left_side=True, lower=True, unit_diagonal=True)
+    X = jax.lax.linalg.triangular_solve(lu, Y, left_side=True, lower=False)
+    logdet = jnp.sum(jnp.log(jnp.abs(jnp.diagonal(lu, axis1=-2, axis2=-1))), axis=-1)
+    return X, logdet
+
+
 def _lapack_inverse(S):
     """Inverse and log|det| of `(n, n, P)` matrices from one batched LU (LAPACK getrf)."""
-    M = jnp.moveaxis(S, -1, 0)
-    lu, piv, perm = jax.lax.linalg.lu(M)
-    n = M.shape[-1]
-    logdet = jnp.sum(jnp.log(jnp.abs(jnp.diagonal(lu, axis1=-2, axis2=-1))), axis=-1)
-    eye = jnp.broadcast_to(jnp.eye(n, dtype=M.dtype), M.shape)
-    Pb = jnp.take_along_axis(eye, perm[..., :, None], axis=-2)
-    Y = jax.lax.linalg.triangular_solve(lu, Pb, left_side=True, lower=True, unit_diagonal=True)
-    Z = jax.lax.linalg.triangular_solve(lu, Y, left_side=True, lower=False)
+    Z, logdet = lu_inverse(jnp.moveaxis(S, -1, 0))
     return jnp.moveaxis(Z, 0, -1), logdet
 
 

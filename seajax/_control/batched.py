@@ -1,0 +1,175 @@
+r"""Many LQR designs at once: `lqr_batched`, the batched sign-function CARE laid out for the CPU.
+
+`jax.vmap(seajax.lqr)` works (and differentiates), but at the sizes of LQR tuning (5-10
+states, thousands of designs) its time goes into the count and layout of small XLA
+operations. `lqr_batched` solves the same CARE for a whole batch with
+`seajax.care_batched` (particle axis last, plain `jnp`, no LAPACK), in chunks of
+`batch_size` designs (`lax.map`, so memory is bounded and the working set stays in
+cache), split across devices with `jax.shard_map` when several are present (on one
+machine: `XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts; one XLA
+CPU device keeps only about 1.5 cores busy).
+
+It is the forward solve only (no implicit gradients: use `seajax.lqr` under `vmap` to
+differentiate), and it flags every design (`converged`, `residual`) instead of raising
+inside the batch.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+from jaxtyping import Array, Bool, Complex, Float, Int
+
+from .exact_cost import care_batched
+from .lqr import augment_integral
+
+__all__ = ["LQRBatch", "lqr_batched"]
+
+
+class LQRBatch(eqx.Module):
+    r"""Result of `lqr_batched`: a batch of `P` designs, batch axis first.
+
+    **Fields:** `K` `(P, n_u, n_s)` gains (`u = -K s`), `S` `(P, n_s, n_s)` CARE
+    solutions, `converged` `(P,)` (sign iteration converged, relative CARE residual below
+    `residual_tol`, all finite), `residual` `(P,)` relative CARE residual
+    $\|A^\top S + S A - S B R^{-1} B^\top S + Q\|_F / (\|Q\|_F + 2\|SA\|_F + \|SGS\|_F)$,
+    `iterations` `(n_chunks,)` sign iterations per chunk.
+
+    Unpacks as `K, S, E` like python-control (`E` the closed-loop eigenvalues `(P, n_s)`,
+    computed on access with NumPy: eager only).
+    """
+
+    K: Float[Array, "P n_u n_s"]
+    S: Float[Array, "P n_s n_s"]
+    A_cl: Float[Array, "P n_s n_s"]
+    converged: Bool[Array, " P"]
+    residual: Float[Array, " P"]
+    iterations: Int[Array, " chunks"]
+
+    @property
+    def ok(self) -> Bool[Array, " P"]:
+        return self.converged
+
+    @property
+    def E(self) -> Complex[Array, "P n_s"]:
+        """Closed-loop eigenvalues of every design (NumPy, eager)."""
+        return np.linalg.eigvals(np.asarray(self.A_cl))
+
+    def __iter__(self):
+        return iter((self.K, self.S, self.E))
+
+
+def _batch_size_of(x, name, ndim):
+    s = jnp.shape(x)
+    if len(s) == ndim:
+        return None
+    if len(s) == ndim + 1:
+        return s[0]
+    raise ValueError(f"`{name}` must have {ndim} or {ndim + 1} dimensions; got shape {s}")
+
+
+def lqr_batched(
+    A: Float[Array, "*P n_x n_x"],
+    B: Float[Array, "*P n_x n_u"],
+    Q: Float[Array, "*P n_s n_s"],
+    R: Float[Array, "*P n_u n_u"],
+    *,
+    integral_action: Float[Array, "n_i n_x"] | None = None,
+    batch_size: int | None = 512,
+    mesh: Mesh | None = None,
+    max_iter: int = 40,
+    residual_tol: float = 1e-6,
+) -> LQRBatch:
+    r"""Continuous-time LQR for a batch of designs: $K_p = R_p^{-1} B_p^\top S_p$, `u = -K x`.
+
+    Every argument may carry a leading batch axis `P` (the others broadcast): `A`
+    `(P, n_x, n_x)` or `(n_x, n_x)`, `B` `(P, n_x, n_u)`, `Q` `(P, n_s, n_s)`, `R`
+    `(P, n_u, n_u)`. `integral_action` `C` `(n_i, n_x)` (shared) augments every plant
+    with $\dot\xi = C x$ as in `seajax.lqr` (`Q` then weighs `[x; xi]`). `Q` must be
+    positive definite (the sign iteration's symmetric form needs it) and `R` positive
+    definite.
+
+    `batch_size`: designs per chunk and device (`None`: all at once); `mesh`: a 1-D
+    `jax.sharding.Mesh` to split the batch over (default: all devices when there are
+    several). Results do not depend on the chunking or sharding (each design's sign
+    iteration is frozen once it converges).
+
+    Same CARE as `seajax.care` (SciPy's form), solved by `seajax.care_batched` without
+    Newton polishing: `S` agrees with SciPy to about 1e-9 relative over the PSO box of
+    the benchmark task (tested); `residual` is reported per design. Call it under
+    `jax.jit` for repeated use.
+
+    **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
+    """
+    A = jnp.asarray(A)
+    if not jnp.issubdtype(A.dtype, jnp.inexact):
+        A = A.astype(jnp.result_type(float))
+    dtype = A.dtype
+    B, Q, R = (jnp.asarray(x, dtype) for x in (B, Q, R))
+    sizes = {
+        name: _batch_size_of(x, name, 2) for name, x in (("A", A), ("B", B), ("Q", Q), ("R", R))
+    }
+    batched = {k: v for k, v in sizes.items() if v is not None}
+    if len(set(batched.values())) > 1:
+        raise ValueError(f"batch sizes of the arguments differ: {batched}")
+    n_batch = next(iter(batched.values()), 1)
+    n = A.shape[-1]
+    if A.shape[-2] != n:
+        raise ValueError(f"`A` must be square; got shape {A.shape}")
+    if B.shape[-2] != n:
+        raise ValueError(f"`B` must have shape (..., n_x={n}, n_u); got {B.shape}")
+    m = B.shape[-1]
+    if integral_action is not None:
+        C = jnp.asarray(integral_action, dtype)
+        aug = jax.vmap(lambda a, b: augment_integral(a, b, C))
+        A, B = aug(*(jnp.broadcast_to(x, (n_batch,) + x.shape[-2:]) for x in (A, B)))
+        n = A.shape[-1]
+    if Q.shape[-2:] != (n, n):
+        what = " (augmented with the integrators)" if integral_action is not None else ""
+        raise ValueError(f"`Q` must have shape (..., {n}, {n}){what}; got {Q.shape}")
+    if R.shape[-2:] != (m, m):
+        raise ValueError(f"`R` must have shape (..., {m}, {m}); got {R.shape}")
+    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"`batch_size` must be a positive int or None; got {batch_size!r}")
+    args = [jnp.broadcast_to(x, (n_batch,) + x.shape[-2:]) for x in (A, B, Q, R)]
+    if mesh is None and len(jax.devices()) > 1:
+        mesh = Mesh(np.asarray(jax.devices()), ("designs",))
+    n_dev = 1 if mesh is None else mesh.size
+    chunk = -(-n_batch // n_dev) if batch_size is None else min(batch_size, -(-n_batch // n_dev))
+    per = chunk * n_dev
+    total = -(-n_batch // per) * per
+    if total != n_batch:  # pad with copies of the last design, dropped at the end
+        args = [jnp.concatenate([x, jnp.repeat(x[-1:], total - n_batch, axis=0)]) for x in args]
+    out = _solve(*args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol)
+    X, K, ok, res, its = (o[:n_batch] if o.ndim and o.shape[0] == total else o for o in out)
+    A_cl = args[0][:n_batch] - jnp.einsum("pij,pjk->pik", args[1][:n_batch], K)
+    return LQRBatch(K=K, S=X, A_cl=A_cl, converged=ok, residual=res, iterations=its)
+
+
+@eqx.filter_jit
+def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol):
+    def local(A, B, Q, R):
+        def one(args):
+            a, b, q, r = (jnp.moveaxis(x, 0, -1) for x in args)
+            X, K, st = care_batched(a, b, q, r, max_iter=max_iter, residual_tol=residual_tol)
+            return (
+                jnp.moveaxis(X, -1, 0), jnp.moveaxis(K, -1, 0), st["converged"], st["residual"],
+                st["iterations"],
+            )  # fmt: skip
+
+        c = A.shape[0] // chunk
+        shaped = [x.reshape((c, chunk) + x.shape[1:]) for x in (A, B, Q, R)]
+        X, K, ok, res, its = jax.lax.map(one, shaped)
+        flat = [y.reshape((c * chunk,) + y.shape[2:]) for y in (X, K, ok, res)]
+        return (*flat, its)
+
+    if mesh is None or mesh.size == 1:
+        return local(A, B, Q, R)
+    name = mesh.axis_names[0]
+    spec = PartitionSpec(name)
+    return jax.shard_map(
+        local, mesh=mesh, in_specs=(spec,) * 4, out_specs=(spec,) * 5, check_vma=False
+    )(A, B, Q, R)

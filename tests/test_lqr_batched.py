@@ -1,0 +1,131 @@
+"""`lqr_batched` vs python-control, SciPy and `seajax.lqr`; chunking, padding, flags, errors."""
+
+import subprocess
+import sys
+import textwrap
+
+import control
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg as sl
+
+import seajax
+from seajax._control.exact_cost import lu_inverse, pivots_to_permutation
+
+P_SEA = seajax.SEAParams()
+_LM = seajax.linear_model(P_SEA)
+A4, B4 = np.asarray(_LM.A), np.asarray(_LM.B_control)
+C_INT = np.array([[0.0, 0.0, 1.0, 0.0]])
+
+
+def _rel(a, b):
+    return np.linalg.norm(np.asarray(a) - b) / np.linalg.norm(b)
+
+
+@pytest.fixture(scope="module")
+def sea_batch():
+    """37 LQI designs over the PSO box (an odd count: exercises the padding of chunks)."""
+    rng = np.random.default_rng(3)
+    q, r = rng.uniform(1, 100, 37), rng.uniform(1, 100, 37)
+    Q = q[:, None, None] * np.eye(5)
+    R = (r * 1e-6)[:, None, None] * np.ones((1, 1))
+    res = seajax.lqr_batched(A4, B4, Q, R, integral_action=C_INT, batch_size=8)
+    return Q, R, res
+
+
+def test_sea_designs_match_python_control(sea_batch):
+    Q, R, res = sea_batch
+    assert res.K.shape == (37, 1, 5) and res.S.shape == (37, 5, 5)
+    assert bool(jnp.all(res.ok)) and float(jnp.max(res.residual)) < 1e-9
+    for i in range(0, 37, 6):
+        Kc, Sc, _ = control.lqr(A4, B4, Q[i], R[i], integral_action=C_INT)
+        assert _rel(res.K[i], Kc) < 1e-9
+        assert _rel(res.S[i], Sc) < 1e-9
+
+
+def test_chunking_does_not_change_results(sea_batch):
+    Q, R, res = sea_batch
+    whole = seajax.lqr_batched(A4, B4, Q, R, integral_action=C_INT, batch_size=None)
+    np.testing.assert_allclose(np.asarray(whole.K), np.asarray(res.K), rtol=1e-13, atol=0)
+    single = seajax.lqr_batched(A4, B4, Q[5], R[5], integral_action=C_INT)
+    np.testing.assert_allclose(np.asarray(single.K[0]), np.asarray(res.K[5]), rtol=1e-13)
+
+
+def test_random_batched_plants_match_scipy_and_general_lqr():
+    rng = np.random.default_rng(11)
+    n, m, P = 4, 2, 9
+    A = rng.normal(size=(P, n, n)) / 2
+    B = rng.normal(size=(P, n, m))
+    Q = np.stack([np.diag(rng.uniform(0.1, 10, n)) for _ in range(P)])
+    R = np.eye(m) * 0.3  # shared: broadcasts
+    res = seajax.lqr_batched(A, B, Q, R, batch_size=4)
+    assert bool(jnp.all(res.ok))
+    for p in range(P):
+        X = sl.solve_continuous_are(A[p], B[p], Q[p], R)
+        assert _rel(res.S[p], X) < 1e-9
+        Kg, _, _ = seajax.lqr(A[p], B[p], Q[p], R)
+        assert _rel(res.K[p], np.asarray(Kg)) < 1e-9
+    K, S, E = res  # python-control's unpacking; E the closed-loop eigenvalues
+    assert E.shape == (P, n) and np.all(E.real < 0)
+    np.testing.assert_allclose(
+        np.sort_complex(E[0]), np.sort_complex(np.linalg.eigvals(A[0] - B[0] @ np.asarray(K[0])))
+    )
+
+
+def test_failed_design_is_flagged_not_raised():
+    A = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0])])
+    B = np.stack([np.zeros((2, 1)), np.ones((2, 1))])  # first: unstable mode, no input
+    res = seajax.lqr_batched(A, B, np.eye(2), np.eye(1))
+    assert np.asarray(res.ok).tolist() == [False, True]
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="batch sizes of the arguments differ"):
+        seajax.lqr_batched(np.zeros((3, 2, 2)), np.ones((4, 2, 1)), np.eye(2), np.eye(1))
+    with pytest.raises(ValueError, match=r"`Q` must have shape \(..., 5, 5\) \(augmented"):
+        seajax.lqr_batched(A4, B4, np.eye(4), np.eye(1), integral_action=C_INT)
+    with pytest.raises(ValueError, match="`B` must have shape"):
+        seajax.lqr_batched(A4, np.ones((3, 1)), np.eye(4), np.eye(1))
+    with pytest.raises(ValueError, match="`batch_size` must be a positive int"):
+        seajax.lqr_batched(A4, B4, np.eye(4), np.eye(1), batch_size=0)
+    with pytest.raises(ValueError, match="`A` must have 2 or 3 dimensions"):
+        seajax.lqr_batched(np.zeros((1, 1, 4, 4)), B4, np.eye(4), np.eye(1))
+
+
+def test_pivots_to_permutation_and_lu_inverse_match_lapack():
+    rng = np.random.default_rng(0)
+    M = jnp.asarray(rng.normal(size=(50, 7, 7)))
+    _, piv, perm = jax.lax.linalg.lu(M)
+    assert bool(jnp.all(pivots_to_permutation(piv, 7) == perm))
+    X, logdet = lu_inverse(M)
+    np.testing.assert_allclose(np.asarray(X), np.linalg.inv(np.asarray(M)), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(logdet), np.linalg.slogdet(np.asarray(M))[1], rtol=1e-12)
+
+
+def test_sharded_over_two_host_devices_equals_one_device():
+    """In a fresh interpreter with two CPU devices: the sharded batch equals one device."""
+    code = textwrap.dedent(
+        """
+        import os
+        os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+        import seajax, jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        assert len(jax.devices()) == 2
+        lm = seajax.linear_model(seajax.SEAParams())
+        rng = np.random.default_rng(0)
+        Q = rng.uniform(1, 100, 13)[:, None, None] * np.eye(5)
+        R = rng.uniform(1, 100, 13)[:, None, None] * 1e-6 * np.ones((1, 1))
+        C = np.array([[0.0, 0, 1, 0]])
+        two = seajax.lqr_batched(lm.A, lm.B_control, Q, R, integral_action=C, batch_size=4)
+        one = seajax.lqr_batched(lm.A, lm.B_control, Q, R, integral_action=C, batch_size=4,
+                                 mesh=jax.sharding.Mesh(np.asarray(jax.devices()[:1]), ("d",)))
+        K1, K2 = np.asarray(one.K), np.asarray(two.K)
+        print(float(np.max(np.abs(K2 - K1) / np.abs(K1))))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, check=True
+    )
+    assert float(out.stdout.strip().splitlines()[-1]) < 1e-13

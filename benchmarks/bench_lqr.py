@@ -7,6 +7,8 @@ The design is the PSO benchmark's 5-state LQI SEA model (`bench/PSO_LQR_TASK.md`
 are timed on a subset (`peer_subset` in `extra_info`) and scaled per design.
 """
 
+import subprocess
+import sys
 import time
 
 import control
@@ -15,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sl
+from _peers import best_peer_time
 
 import seajax  # noqa: I001  (first: sets the XLA flag)
 
@@ -48,29 +51,18 @@ def _seajax_batch(newton_steps):
     return solve
 
 
-def _time(fn, repeat=3):
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
-
-
-def _control_loop(q, r):
-    for qi, ri in zip(q, r):
-        control.lqr(A_PLANT, B_PLANT, qi * np.eye(5), [[ri * 1e-6]], integral_action=C_INT)
-
-
-def _scipy_loop(q, r):
-    for qi, ri in zip(q, r):
-        Rm = np.array([[ri * 1e-6]])
-        X = sl.solve_continuous_are(A_AUG, B_AUG, qi * np.eye(5), Rm)
-        np.linalg.solve(Rm, B_AUG.T @ X)
+@pytest.fixture(scope="module")
+def peer_per_design():
+    """Seconds per design of the looping peers, in a fresh interpreter without JAX."""
+    c = best_peer_time("lqr_control", PEER_MAX)
+    sp = best_peer_time("lqr_scipy", PEER_MAX)
+    return dict(
+        control=c["per_eval"], scipy=sp["per_eval"], threads=(c["blas_threads"], sp["blas_threads"])
+    )
 
 
 @pytest.mark.parametrize("n,newton_steps", [(1, 1), (100, 1), (10_000, 1), (10_000, 0)])
-def test_lqr_batch(benchmark, n, newton_steps):
+def test_lqr_batch(benchmark, n, newton_steps, peer_per_design):
     q, r = _designs(n)
     qj, rj = jnp.asarray(q), jnp.asarray(r)
     solve = _seajax_batch(newton_steps)
@@ -88,16 +80,16 @@ def test_lqr_batch(benchmark, n, newton_steps):
         / np.linalg.norm(np.asarray(S[i]))
         for i in idx
     )
-    m = min(n, PEER_MAX)
-    t_control = _time(lambda: _control_loop(q[:m], r[:m]), repeat=1 if m > 100 else 3) * n / m
-    t_scipy = _time(lambda: _scipy_loop(q[:m], r[:m]), repeat=1 if m > 100 else 3) * n / m
+    t_control = peer_per_design["control"] * n
+    t_scipy = peer_per_design["scipy"] * n
     benchmark.pedantic(lambda: jax.block_until_ready(solve(qj, rj)), rounds=5, iterations=1)
     t_seajax = benchmark.stats.stats.min
     benchmark.extra_info.update(
         ratio=t_control / t_seajax,
-        peer="python-control lqr loop (integral_action)",
+        peer="python-control lqr loop (integral_action), vmap(seajax.lqr)",
         ratio_scipy=t_scipy / t_seajax,
-        peer_subset=m,
+        peer_subset=PEER_MAX,
+        peer_blas_threads=peer_per_design["threads"],
         compile_s=compile_s,
         device=jax.devices()[0].platform,
         dtype="float64",
@@ -105,6 +97,79 @@ def test_lqr_batch(benchmark, n, newton_steps):
         newton_steps=newton_steps,
         max_relative_residual=float(jnp.max(res)),
         max_rel_err_vs_scipy=float(rel),
+    )
+
+
+TWO_DEVICES = """
+import os, time
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+import seajax, jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+lm = seajax.linear_model(seajax.SEAParams())
+rng = np.random.default_rng(0)
+q, r = rng.uniform(1, 100, %d), rng.uniform(1, 100, %d)
+Q, R = q[:, None, None] * np.eye(5), (r * 1e-6)[:, None, None] * np.ones((1, 1))
+C = np.array([[0.0, 0, 1, 0]])
+f = jax.jit(lambda Q, R: seajax.lqr_batched(lm.A, lm.B_control, Q, R, integral_action=C,
+                                             batch_size=%d).K)
+jax.block_until_ready(f(Q, R))
+ts = []
+for _ in range(5):
+    t0 = time.perf_counter(); jax.block_until_ready(f(Q, R)); ts.append(time.perf_counter() - t0)
+print("TWO", min(ts))
+"""
+
+
+@pytest.mark.parametrize("n", [100, 10_000])
+def test_lqr_batched(benchmark, n, peer_per_design):
+    """`seajax.lqr_batched` (chunked batched CARE, particle axis last) vs the looping peers."""
+    q, r = _designs(n)
+    Q = jnp.asarray(q)[:, None, None] * jnp.eye(5)
+    R = jnp.asarray(r * 1e-6)[:, None, None] * jnp.ones((1, 1))
+    bs = 500
+    f = jax.jit(
+        lambda Q, R: seajax.lqr_batched(
+            A_PLANT, B_PLANT, Q, R, integral_action=C_INT, batch_size=bs
+        )
+    )
+    t0 = time.perf_counter()
+    res = jax.block_until_ready(f(Q, R))
+    compile_s = time.perf_counter() - t0
+    assert bool(jnp.all(res.ok))
+    idx = np.linspace(0, n - 1, min(n, 50)).astype(int)
+    rel = max(
+        np.linalg.norm(
+            np.asarray(res.S[i])
+            - sl.solve_continuous_are(A_AUG, B_AUG, q[i] * np.eye(5), [[r[i] * 1e-6]])
+        )
+        / np.linalg.norm(np.asarray(res.S[i]))
+        for i in idx
+    )
+    benchmark.pedantic(lambda: jax.block_until_ready(f(Q, R)), rounds=5, iterations=1)
+    t_seajax = benchmark.stats.stats.min
+    t_control = peer_per_design["control"] * n
+    notes = ""
+    if n >= 10_000:
+        out = subprocess.run(
+            [sys.executable, "-c", TWO_DEVICES % (n, n, bs)],
+            capture_output=True, text=True, timeout=600, check=True,
+        )  # fmt: skip
+        t_two = float([ln for ln in out.stdout.splitlines() if ln.startswith("TWO")][0].split()[1])
+        notes = (
+            f"two host devices (shard_map, subprocess): {t_two * 1e3:.0f} ms, "
+            f"{t_control / t_two:.0f}x"
+        )
+    benchmark.extra_info.update(
+        ratio=t_control / t_seajax,
+        peer="python-control lqr loop (integral_action), lqr_batched",
+        ratio_scipy=peer_per_design["scipy"] * n / t_seajax,
+        compile_s=compile_s,
+        device=jax.devices()[0].platform,
+        dtype="float64",
+        designs_per_s=n / t_seajax,
+        max_relative_residual=float(jnp.max(res.residual)),
+        max_rel_err_vs_scipy=float(rel),
+        notes=notes,
     )
 
 
@@ -135,11 +200,11 @@ def test_closed_loop_cost(benchmark):
 
     ref = peer()
     assert abs(val - ref) < 1e-9 * ref
-    t_peer = _time(peer, repeat=5)
+    t_peer = best_peer_time("fitness_control", 200)["per_eval"]  # no JAX in that process
     benchmark.pedantic(lambda: float(cost(1.0, 1.0)), rounds=20, iterations=1)
     benchmark.extra_info.update(
         ratio=t_peer / benchmark.stats.stats.min,
-        peer="python-control lqr + forced_response",
+        peer="python-control lqr + forced_response (fresh interpreter, best BLAS threads)",
         compile_s=compile_s,
         device=jax.devices()[0].platform,
         dtype="float64",

@@ -6,12 +6,16 @@ Run: `python -m pytest benchmarks/bench_pso.py --benchmark-enable -q` (a few min
   (batched sign-function CARE + exact Stein-sum cost, no time stepping); compile time
   recorded apart from run time.
 - peer 1, pyswarms + python-control (`control.lqr` + `control.forced_response` per
-  particle): about 50 s for 10 x 1000, so it is timed on 10 x 50 iterations and its time
-  per evaluation extrapolated to 10 x 1000 (stated in `extra_info["peer"]`).
+  particle), timed on 10 x 50 iterations and its time per evaluation extrapolated to
+  10 x 1000 (stated in `extra_info["peer"]`).
 - peer 2, a best-effort batched NumPy/SciPy version (pyswarms; per particle SciPy CARE and
   exact FOH discretisation by `scipy.linalg.expm`; the 1000-step recurrence batched over
   the swarm with `einsum`): timed on 10 x 100, extrapolated the same way.
-- 10,000-particle throughput of the fitness (chunked `evaluate_points`).
+  Both peers run in a fresh interpreter without JAX, once with one BLAS thread and once
+  with the default threading, and the faster counts (`benchmarks/_peers.py`).
+- 10,000-particle throughput of the fitness (chunked `evaluate_points`), on one XLA CPU
+  device in this process and, in a subprocess, split over two host devices
+  (`--xla_force_host_platform_device_count=2`, `jax.shard_map`).
 - cold start: a fresh interpreter importing seajax, compiling and running the 10 x 1000
   task, against the peer's import + extrapolated run.
 """
@@ -21,14 +25,11 @@ import subprocess
 import sys
 import time
 
-import control
 import jax
 import jax.numpy as jnp
 import jax.random as jr
-import numpy as np
 import pytest
-import scipy.linalg as sl
-from pyswarms.single import GlobalBestPSO
+from _peers import best_peer_time
 
 import seajax  # noqa: I001  (first: sets the XLA flag before JAX starts)
 
@@ -36,115 +37,22 @@ jax.config.update("jax_enable_x64", True)  # the task is defined in float64
 
 N_PARTICLES, N_ITERS = 10, 1000
 PEER_ITERS, NUMPY_ITERS = 50, 100
-OPTS = {"c1": 1.5, "c2": 1.5, "w": 0.7}
 DEVICE = jax.devices()[0].platform
 DTYPE = str(jnp.zeros(()).dtype)
 
 
-def _plant():
-    M1 = M2 = M3 = 0.2
-    k, C1, C2 = 50e3, 0.01, 0.01
-    mo = M2 + M3
-    A = np.array(
-        [
-            [0, 1, 0, 0],
-            [-4 * k / M1, -2 * C1 / M1, 4 * k / M1, 2 * C1 / M1],
-            [0, 0, 0, 1],
-            [4 * k / mo, 2 * C1 / mo, -4 * k / mo, -(2 * C1 + C2) / mo],
-        ]
-    )
-    Aa = np.zeros((5, 5))
-    Aa[:4, :4] = A
-    Aa[4, 2] = 1
-    Ba = np.array([[0], [1 / M1], [0], [0], [0.0]])
-    Bw = np.zeros((5, 2))
-    Bw[3, 1] = 1 / mo
-    Bw[4, 0] = -1
-    t = np.arange(1001) * 1e-3
-    w = np.vstack([0.02 * np.ones_like(t), 2.1 * 9.81 * np.sin(np.pi / 6 + 2 * np.pi / 3 * t)])
-    return Aa, Ba, Bw, t, w
-
-
-AA, BA, BW, T, W = _plant()
-
-
-def control_fitness(X):
-    """pyswarms objective with python-control: `lqr` + `forced_response` per particle."""
-    out = np.empty(X.shape[0])
-    for i, (q, rw) in enumerate(X):
-        try:
-            K, _, _ = control.lqr(AA, BA, q * np.eye(5), rw * 1e-6)
-            sys_ = control.ss(AA - BA @ K, BW, np.vstack([[0, 0, 1, 0, 0], -K]), [[-1, 0], [0, 0]])
-            y = control.forced_response(sys_, T, W).outputs
-            out[i] = 1e-3 * (np.sum(y[0] ** 2) + 1e-9 * np.sum(y[1] ** 2))
-        except Exception:
-            out[i] = np.inf
-    return out
-
-
-def numpy_fitness(X):
-    """Best-effort batched NumPy/SciPy: SciPy CARE + expm per particle, batched recurrence."""
-    P = X.shape[0]
-    n = 5
-    Ad, B0, B1, K = (
-        np.empty((P, n, n)),
-        np.empty((P, n, 2)),
-        np.empty((P, n, 2)),
-        np.empty((P, 1, n)),
-    )
-    ok = np.ones(P, bool)
-    for i, (q, rw) in enumerate(X):
-        try:
-            R = np.array([[rw * 1e-6]])
-            Xr = sl.solve_continuous_are(AA, BA, q * np.eye(n), R)
-            K[i] = np.linalg.solve(R, BA.T @ Xr)
-            M = np.zeros((n + 4, n + 4))
-            M[:n, :n] = (AA - BA @ K[i]) * 1e-3
-            M[:n, n : n + 2] = BW * 1e-3
-            M[n : n + 2, n + 2 :] = np.eye(2)
-            E = sl.expm(M)
-            Ad[i], B0[i], B1[i] = E[:n, :n], E[:n, n : n + 2] - E[:n, n + 2 :], E[:n, n + 2 :]
-        except Exception:
-            ok[i] = False
-            Ad[i], B0[i], B1[i], K[i] = np.eye(n), 0, 0, 0
-    s = np.zeros((P, n))
-    e2 = (s[:, 2] - W[0, 0]) ** 2
-    u2 = np.einsum("pij,pj->pi", K, s)[:, 0] ** 2
-    Wt = W.T
-    for k in range(W.shape[1] - 1):
-        s = (
-            np.einsum("pij,pj->pi", Ad, s)
-            + np.einsum("pij,j->pi", B0, Wt[k])
-            + np.einsum("pij,j->pi", B1, Wt[k + 1])
-        )
-        e2 += (s[:, 2] - Wt[k + 1, 0]) ** 2
-        u2 += np.einsum("pij,pj->pi", K, s)[:, 0] ** 2
-    J = 1e-3 * (e2 + 1e-9 * u2)
-    return np.where(ok & np.isfinite(J), J, np.inf)
-
-
-def _peer(fitness, iters):
-    np.random.seed(0)
-    opt = GlobalBestPSO(N_PARTICLES, 2, OPTS, bounds=(np.ones(2), 100 * np.ones(2)))
-    t0 = time.perf_counter()
-    best, _ = opt.optimize(fitness, iters, verbose=False)
-    dt = time.perf_counter() - t0
-    per_eval = dt / (N_PARTICLES * iters)
+def _peer(kind, iters):
+    r = best_peer_time(kind, iters)
     return dict(
-        time=dt,
-        per_eval=per_eval,
-        extrapolated=per_eval * N_PARTICLES * N_ITERS,
-        best=float(best),
-        evals_per_s=1.0 / per_eval,
+        r,
+        extrapolated=r["per_eval"] * N_PARTICLES * N_ITERS,
+        evals_per_s=1.0 / r["per_eval"],
     )
 
 
 @pytest.fixture(scope="module")
 def peers():
-    return {
-        "control": _peer(control_fitness, PEER_ITERS),
-        "numpy": _peer(numpy_fitness, NUMPY_ITERS),
-    }
+    return {"control": _peer("pso_control", PEER_ITERS), "numpy": _peer("pso_numpy", NUMPY_ITERS)}
 
 
 @pytest.fixture(scope="module")
@@ -183,7 +91,8 @@ def test_bench_pso_paper_task(benchmark, task, peers):
             f"{PEER_ITERS} ({pc['time']:.2f} s, {pc['evals_per_s']:.0f} evals/s) and "
             f"extrapolated to {N_PARTICLES}x{N_ITERS}: {pc['extrapolated']:.1f} s; batched "
             f"NumPy/SciPy timed on {N_PARTICLES}x{NUMPY_ITERS}, extrapolated "
-            f"{pn['extrapolated']:.2f} s"
+            f"{pn['extrapolated']:.2f} s (peers in a fresh interpreter without JAX, BLAS "
+            f"threads {pc['blas_threads']} / {pn['blas_threads']}, the faster of 1 and default)"
         ),
         compile_s=t_first - t_run,
         run_s=t_run,
@@ -197,10 +106,38 @@ def test_bench_pso_paper_task(benchmark, task, peers):
     assert float(result.best_fitness) <= 8.5469e-05  # the ridge value of the task file
 
 
-def test_bench_fitness_throughput_10k(benchmark, task):
+THROUGHPUT = """
+import os, sys, time
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=%d"
+import seajax, jax, jax.numpy as jnp, jax.random as jr
+jax.config.update("jax_enable_x64", True)
+task = seajax.pso_lqr_task()
+X = jr.uniform(jr.PRNGKey(2), (10_000, 2), minval=1.0, maxval=100.0)
+f = jax.jit(lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True,
+                                             batch_size=%d))
+jax.block_until_ready(f(X))
+ts = []
+for _ in range(3):
+    t0 = time.perf_counter(); out = jax.block_until_ready(f(X)); ts.append(time.perf_counter() - t0)
+assert len(jax.devices()) == %d and bool(jnp.all(jnp.isfinite(out)))
+print("THROUGHPUT", min(ts))
+"""
+BATCH = 500  # designs per chunk and device: the working set of a chunk stays in cache
+
+
+def _throughput_subprocess(n_devices):
+    code = THROUGHPUT % (n_devices, BATCH, n_devices)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
+    )
+    line = [ln for ln in out.stdout.splitlines() if ln.startswith("THROUGHPUT")][0]
+    return float(line.split()[1])
+
+
+def test_bench_fitness_throughput_10k(benchmark, task, peers):
     X = jr.uniform(jr.PRNGKey(2), (10_000, 2), minval=1.0, maxval=100.0)
     f = jax.jit(
-        lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True, batch_size=1000)
+        lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True, batch_size=BATCH)
     )
     t0 = time.perf_counter()
     jax.block_until_ready(f(X))
@@ -208,14 +145,22 @@ def test_bench_fitness_throughput_10k(benchmark, task):
     out = benchmark.pedantic(lambda: jax.block_until_ready(f(X)), rounds=3, iterations=1)
     t_run = benchmark.stats.stats.min
     per_s = X.shape[0] / t_run
+    t_two = _throughput_subprocess(2)
+    peer_rate = peers["control"]["evals_per_s"]
     benchmark.extra_info.update(
-        ratio=per_s / 200.0,
-        peer="python-control lqr + forced_response, ~200 evaluations/s",
+        ratio=per_s / peer_rate,
+        peer=f"pyswarms + python-control evaluations/s in the same run ({peer_rate:.0f}/s)",
         compile_s=t_first - t_run,
         evals_per_s=per_s,
+        evals_per_s_two_host_devices=X.shape[0] / t_two,
         device=DEVICE,
         dtype=DTYPE,
         n_devices=len(jax.devices()),
+        notes=(
+            f"one XLA CPU device: {per_s:,.0f} evaluations/s; split over two host devices "
+            f"(shard_map, subprocess): {t_two * 1e3:.0f} ms, {X.shape[0] / t_two:,.0f} "
+            f"evaluations/s; chunks of {BATCH}"
+        ),
     )
     assert bool(jnp.all(jnp.isfinite(out)))
 

@@ -201,7 +201,7 @@ def test_errors():
         seajax.ramp_signal(jnp.ones(2), jnp.ones(3))
     with pytest.raises(ValueError, match="`hold` must be 'foh' or 'zoh' in the batched path"):
         seajax.exact_cost_batched(A, B, Bw, K, sig, hold="exact", **kw)
-    with pytest.raises(ValueError, match="`linsolve` must be 'sweep' or 'lapack'"):
+    with pytest.raises(ValueError, match="`linsolve` must be 'sweep', 'lapack' or 'auto'"):
         seajax.care_batched(A, B, np.eye(4), np.eye(1), linsolve="qr")
     with pytest.raises(ValueError, match="`n_terms` must be a non-negative int"):
         seajax.stein_sum(np.eye(2), np.eye(2), -1)

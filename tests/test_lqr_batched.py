@@ -129,3 +129,22 @@ def test_sharded_over_two_host_devices_equals_one_device():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, check=True
     )
     assert float(out.stdout.strip().splitlines()[-1]) < 1e-13
+
+
+def test_auto_linsolve_recovers_designs_the_unpivoted_sweep_fails():
+    """Weights spanning eight decades: the sweep fails some designs, "auto" re-solves them."""
+    rng = np.random.default_rng(1)
+    w = 10 ** rng.uniform(-2, 6, (64, 6))
+    Q = w[:, :5, None] * np.eye(5)
+    R = (w[:, 5] * 1e-6)[:, None, None] * np.ones((1, 1))
+    kw = dict(integral_action=C_INT, batch_size=None)
+    sweep = seajax.lqr_batched(A4, B4, Q, R, linsolve="sweep", **kw)
+    auto = seajax.lqr_batched(A4, B4, Q, R, linsolve="auto", **kw)
+    failed = ~np.asarray(sweep.ok)
+    assert failed.any() and bool(jnp.all(auto.ok))
+    Aa, Ba = (np.asarray(x) for x in seajax.augment_integral(A4, B4, C_INT))
+    for i in np.flatnonzero(failed)[:4]:
+        X = sl.solve_continuous_are(Aa, Ba, Q[i], R[i])
+        assert _rel(auto.S[i], X) < 1e-6  # ill-conditioned: SciPy agrees to its own accuracy
+    with pytest.raises(ValueError, match="`linsolve` must be 'auto', 'sweep' or 'lapack'"):
+        seajax.lqr_batched(A4, B4, Q, R, linsolve="qr", **kw)

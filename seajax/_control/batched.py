@@ -82,6 +82,7 @@ def lqr_batched(
     mesh: Mesh | None = None,
     max_iter: int = 40,
     residual_tol: float = 1e-6,
+    linsolve: str = "auto",
 ) -> LQRBatch:
     r"""Continuous-time LQR for a batch of designs: $K_p = R_p^{-1} B_p^\top S_p$, `u = -K x`.
 
@@ -98,9 +99,11 @@ def lqr_batched(
     iteration is frozen once it converges).
 
     Same CARE as `seajax.care` (SciPy's form), solved by `seajax.care_batched` without
-    Newton polishing: `S` agrees with SciPy to about 1e-9 relative over the PSO box of
-    the benchmark task (tested); `residual` is reported per design. Call it under
-    `jax.jit` for repeated use.
+    Newton polishing: `S` agrees with SciPy to about 1e-11 relative over the PSO box of
+    the benchmark task (tested); `residual` is reported per design. `linsolve` is
+    `care_batched`'s: `"auto"` (default) runs the unpivoted sweep and re-solves a chunk
+    with LAPACK's pivoted LU only when one of its designs failed (badly scaled weights),
+    `"sweep"` or `"lapack"` force one. Call it under `jax.jit` for repeated use.
 
     **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
     """
@@ -143,18 +146,25 @@ def lqr_batched(
     total = -(-n_batch // per) * per
     if total != n_batch:  # pad with copies of the last design, dropped at the end
         args = [jnp.concatenate([x, jnp.repeat(x[-1:], total - n_batch, axis=0)]) for x in args]
-    out = _solve(*args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol)
+    if linsolve not in ("auto", "sweep", "lapack"):
+        raise ValueError(f"`linsolve` must be 'auto', 'sweep' or 'lapack'; got {linsolve!r}")
+    out = _solve(
+        *args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol,
+        linsolve=linsolve,
+    )  # fmt: skip
     X, K, ok, res, its = (o[:n_batch] if o.ndim and o.shape[0] == total else o for o in out)
     A_cl = args[0][:n_batch] - jnp.einsum("pij,pjk->pik", args[1][:n_batch], K)
     return LQRBatch(K=K, S=X, A_cl=A_cl, converged=ok, residual=res, iterations=its)
 
 
 @eqx.filter_jit
-def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol):
+def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol, linsolve):
     def local(A, B, Q, R):
         def one(args):
             a, b, q, r = (jnp.moveaxis(x, 0, -1) for x in args)
-            X, K, st = care_batched(a, b, q, r, max_iter=max_iter, residual_tol=residual_tol)
+            X, K, st = care_batched(
+                a, b, q, r, max_iter=max_iter, residual_tol=residual_tol, linsolve=linsolve
+            )
             return (
                 jnp.moveaxis(X, -1, 0), jnp.moveaxis(K, -1, 0), st["converged"], st["residual"],
                 st["iterations"],

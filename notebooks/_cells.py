@@ -282,17 +282,20 @@ ax.set_xlabel("sample (4 s)"); ax.set_ylabel("level (V)"); ax.legend(); plt.show
     ("md", """
 ## All families, chosen on the validation block
 
-`cascaded_tanks_study` fits ARX, ARMAX, N4SID and NARX networks (several configurations
-and seeds, Levenberg-Marquardt on the free-run simulation error, early stopping on the
-validation block), picks each family's member by its validation free-run RMSE, and scores
-it on the held-back last block. Honest result: on this split the network wins on the
-validation block but **not** on the test block, whose pump input drops far below
-anything in the estimation data (the network extrapolates worse than the linear model).
+`cascaded_tanks_study` fits ARX, ARMAX, N4SID, generic NARX networks and the two-tank
+neural state-space model `ident.nss` (several configurations and seeds,
+Levenberg-Marquardt on the free-run simulation error, early stopping on the validation
+block), picks each family's member by its validation free-run RMSE, and scores it on the
+held-back last block, whose pump input drops far below anything in the estimation data.
+The generic NARX network wins on the validation block but extrapolates worse than the
+linear model on the test block; the structured network (two tanks in series, monotone
+outflows, pump flow linear in the voltage) holds outside the training range and beats
+ARX on both.
 """),
     ("code", """
 study = ident.cascaded_tanks_study(key=jr.PRNGKey(0), n_seeds=1 if QUICK else 3)
 print(f"{'family':8s} {'validation RMSE (V)':>20s} {'test RMSE (V)':>14s} {'test fit %':>11s}")
-for fam in ("arx", "armax", "n4sid", "nn"):
+for fam in ("arx", "armax", "n4sid", "nn", "nss"):
     r = study[fam]
     print(f"{fam:8s} {r['val']:20.3f} {r['test']:14.3f} {r['test_fit']:11.1f}")
 print("published free-run RMSE on the benchmark's own validation record:", study["published_rmse_V"])

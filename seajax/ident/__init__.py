@@ -2,8 +2,9 @@
 
 Data (`IOData`, loaders, `split`, excitation signals, `sea_dataset`), linear
 identifiers (`n4sid` subspace state space with noise gain, `arx`, `armax`,
-`select_order`), the neural identifier (`nn`: static 2-15-2 or NARX, trained by
-Levenberg-Marquardt or Adam), evaluation (`compare`, metrics) and the paper's model
+`select_order`), the neural identifiers (`nn`: static 2-15-2 or NARX, trained by
+Levenberg-Marquardt or Adam; `nss`: a two-tank neural state space with monotone
+outflow networks), evaluation (`compare`, metrics) and the paper's model
 comparison (`paper_table6`, `plot_comparison`). Linear algebra that runs once per data
 set (QR/SVD/least squares of N4SID and ARX) is NumPy/SciPy; everything that is
 differentiated or iterated (ARMAX prediction-error fit, networks, simulation and
@@ -46,6 +47,9 @@ from ._metrics import spearman as spearman
 from ._nn import NNFit as NNFit
 from ._nn import NNModel as NNModel
 from ._nn import nn as nn
+from ._nss import NSSFit as NSSFit
+from ._nss import NSSModel as NSSModel
+from ._nss import nss as nss
 from ._paper import PAPER_SS_FIT as PAPER_SS_FIT
 from ._paper import PAPER_TABLE6 as PAPER_TABLE6
 from ._paper import Table6Result as Table6Result

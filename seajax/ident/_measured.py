@@ -33,6 +33,7 @@ from ._data import IOData, split
 from ._datasets import load_cascaded_tanks, load_emps
 from ._metrics import fit_percent, rmse
 from ._nn import nn
+from ._nss import nss
 from ._subspace import n4sid
 
 __all__ = ["cascaded_tanks_study", "emps_study", "closed_loop_pd", "TANKS_PUBLISHED_RMSE"]
@@ -52,17 +53,22 @@ def _best(cands):
 
 
 def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: int = 15) -> dict:
-    """Identify the cascaded tanks with ARX, ARMAX, N4SID and NARX networks; free-run scores.
+    """Identify the cascaded tanks with ARX, ARMAX, N4SID, NARX nets and the two-tank NSS.
 
     ARX orders from (na, nb) in {(2,2), (3,3), (4,4), (2,8), (3,10), (2,15)}, N4SID
-    orders 2-5 (stable A), ARMAX (na, nb, nc) in {(2,2,1), (3,3,2)}, and the NARX
+    orders 2-5 (stable A), ARMAX (na, nb, nc) in {(2,2,1), (3,3,2)}, the NARX
     networks `TANKS_NN_CONFIGS` x `n_seeds` seeds (Levenberg-Marquardt on the free-run
-    simulation error, early stopping on the validation free-run error), each family's
-    member picked by its validation free-run RMSE.
+    simulation error, early stopping on the validation free-run error), and the
+    two-tank neural state-space model `nss(hidden=8, activation="mixed")` from both
+    pump-gain starts (`init="unit"`, `"steady-state"`) x `min(n_seeds, 2)` seeds (the
+    same training criterion and early stopping; two seeds per start keep the study near
+    100 s), each family's member picked by its validation free-run RMSE. Every model's
+    initial state comes from the first `init_samples` samples of the scored block
+    (`compare(..., init_samples=)`).
 
-    **Returns:** a dict: per family the chosen configuration, validation and test RMSE
-    (V) and fit (%), all NN candidates (so the seed spread is visible), and the
-    published baselines.
+    **Returns:** a dict: per family ("arx", "armax", "n4sid", "nn", "nss") the chosen
+    configuration, validation and test RMSE (V) and fit (%), all NN and NSS candidates
+    (so the seed spread is visible), and the published baselines.
     """
     data = load_cascaded_tanks()
     tr, va, te = split(data)
@@ -105,6 +111,18 @@ def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: i
             f = nn(tr, va, key=k, loss="simulation", validate_on="free-run", max_fail=20, **cfg)
             cands.append(dict(config=dict(cfg, seed=s), epochs=int(f.best_epoch), **score(f.model)))
     out["nn"] = dict(
+        _best(cands), candidates=cands, median_test=float(np.median([c["test"] for c in cands]))
+    )
+    # the two-tank neural state space: 8 monotone units per outflow, "mixed" activations
+    # (chosen over 4 / 6 units and "tanh" on the validation block), both pump-gain starts
+    nss_config = dict(hidden=8, activation="mixed")
+    cands = []
+    for init in ("unit", "steady-state"):
+        for s, k in enumerate(jr.split(jr.fold_in(key, 1), min(n_seeds, 2))):
+            f = nss(tr, va, key=k, init=init, init_samples=init_samples, **nss_config)
+            cfg = dict(nss_config, init=init, seed=s)
+            cands.append(dict(config=cfg, epochs=int(f.best_epoch), **score(f.model)))
+    out["nss"] = dict(
         _best(cands), candidates=cands, median_test=float(np.median([c["test"] for c in cands]))
     )
     return out

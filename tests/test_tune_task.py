@@ -70,6 +70,24 @@ def test_fast_path_agrees_with_general_path_in_both_parametrisations(task, fast,
     np.testing.assert_allclose(np.asarray(fast(tl, L)), np.asarray(general(tl, L)), rtol=1e-7)
 
 
+def test_large_log_diag_swarm_has_no_spurious_failures(task, general):
+    """Above AUTO_LAPACK_BELOW particles the sweep runs; designs it fails are re-solved."""
+    tl = task.with_parametrisation("log_diag")
+    L = jr.uniform(jr.PRNGKey(4), (96, 6), minval=-2.0, maxval=6.0)
+    assert L.shape[0] >= seajax._tune.task.AUTO_LAPACK_BELOW
+    sweep = np.asarray(dataclasses.replace(tl, linsolve="sweep").fitness_batch(L))
+    auto = np.asarray(tl.fitness_batch(L))
+    lost = np.flatnonzero(~np.isfinite(sweep))
+    assert lost.size > 0  # the unpivoted sweep alone fails some of these designs
+    assert np.isfinite(auto).sum() > np.isfinite(sweep).sum()
+    idx = np.resize(lost, 6)
+    ref = np.asarray(general(tl, L[jnp.asarray(idx)]))  # seajax.lqr: pivoted, Newton-polished
+    fin = np.isfinite(ref)
+    assert fin.sum() >= 3
+    assert np.all(np.isfinite(auto[idx][fin]))
+    np.testing.assert_allclose(auto[idx][fin], ref[fin], rtol=1e-6)
+
+
 def test_diffrax_closed_loop_agrees_with_exact_cost(task):
     K = task.gain(jnp.array([3.0, 10.0])).K
     exact = float(task.cost(K))

@@ -477,10 +477,10 @@ def care_batched(
     (`S^{-1}` from one batched partially pivoted LU; faster for small batches on a CPU,
     and more robust: with weights spanning eight decades, 99.9 % of designs converge
     against 92 % for the unpivoted sweep, measured on 2,000 random log-diagonal designs
-    of the benchmark plant), or `"auto"`: the sweep, then, only if some design of the
-    batch failed, the LAPACK solve for the whole batch, whose results replace the failed
-    designs' (one `lax.cond`: well-conditioned batches pay nothing). LAPACK needs the XLA
-    flag that `import seajax` sets (see `seajax/_xla.py`).
+    of the benchmark plant), or `"auto"`: the sweep, then the designs it failed (badly
+    scaled weights) re-solved by `seajax.care` (pivoted LU, one Newton-Kleinman step),
+    `REPAIR_BLOCK` at a time; a batch without failures pays one `any`. LAPACK needs the
+    XLA flag that `import seajax` sets (see `seajax/_xla.py`).
     """
     if linsolve not in ("sweep", "lapack", "auto"):
         raise ValueError(f"`linsolve` must be 'sweep', 'lapack' or 'auto'; got {linsolve!r}")
@@ -488,19 +488,47 @@ def care_batched(
     if linsolve != "auto":
         return _care_batched(A, B, Q, R, inverse=linsolve, **kw)
     X, K, st = _care_batched(A, B, Q, R, inverse="sweep", **kw)
+    return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol)
 
-    def retry(_):
-        X2, K2, st2 = _care_batched(A, B, Q, R, inverse="lapack", **kw)
-        use = ~st["converged"] & st2["converged"]
-        pick = lambda a, b: jnp.where(use, b, a)  # noqa: E731
-        status = {k: pick(st[k], st2[k]) for k in ("converged", "residual")}
-        return (
-            pick(X, X2),
-            pick(K, K2),
-            dict(status, iterations=st["iterations"] + st2["iterations"]),
-        )
 
-    return jax.lax.cond(jnp.all(st["converged"]), lambda _: (X, K, st), retry, None)
+REPAIR_BLOCK = 16  # designs re-solved per round by `care_batched(linsolve="auto")`
+
+
+def _repair(A, B, Q, R, X, K, st, *, residual_tol):
+    """Re-solve the failed designs of a batch with `seajax.care` (pivoted LU + Newton step).
+
+    Rounds of `REPAIR_BLOCK` failed designs (gathered, solved under `vmap`, scattered
+    back) until none is left untried: a batch without failures costs one `any`.
+    """
+    from .riccati import care  # the general solver (implicit gradients, Newton polish)
+
+    n_batch = st["converged"].shape[0]
+    A, B, Q, R = (_bcast(x, n_batch) for x in (A, B, Q, R))
+    blk = min(REPAIR_BLOCK, n_batch)
+    solve = jax.vmap(
+        lambda a, b, q, r: care(a, b, q, r, newton_steps=1, residual_tol=residual_tol, throw=False),
+        in_axes=-1,
+    )
+
+    def cond(c):
+        return jnp.any(c[4])
+
+    def body(c):
+        X, K, ok, res, todo = c
+        idx = jnp.argsort(~todo, stable=True)[:blk]  # failed, untried designs first
+        take = lambda M: jnp.take(M, idx, axis=-1)  # noqa: E731
+        sol = solve(take(A), take(B), take(Q), take(R))
+        good = todo[idx] & sol.ok & (sol.residual < residual_tol)
+        put = lambda M, new: M.at[..., idx].set(jnp.where(good, new, take(M)))  # noqa: E731
+        X = put(X, jnp.moveaxis(sol.X, 0, -1))
+        K = put(K, jnp.moveaxis(sol.K, 0, -1))
+        ok = ok.at[idx].set(ok[idx] | good)
+        res = res.at[idx].set(jnp.where(good, sol.residual, res[idx]))
+        return X, K, ok, res, todo.at[idx].set(False)
+
+    ok, res = st["converged"], st["residual"]
+    X, K, ok, res, _ = jax.lax.while_loop(cond, body, (X, K, ok, res, ~ok))
+    return X, K, dict(converged=ok, residual=res, iterations=st["iterations"])
 
 
 def _care_batched(A, B, Q, R, *, max_iter, rtol, residual_tol, inverse):

@@ -31,13 +31,13 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._data import IOData, experiments
+from ._lm import trainlm
 
 __all__ = ["NNModel", "NNFit", "nn"]
 
@@ -440,75 +440,19 @@ def _train_lm(
         r = _residuals(net(theta), data["Xv"], data["Tv"], data["vsims"], validate_on)
         return jnp.mean(r**2)
 
-    def cond(s):
-        return (s["epoch"] < epochs) & (s["code"] < 0)
-
-    def body(s):
-        theta, mu = s["theta"], s["mu"]
-        r = resid(theta)
-        cost = jnp.sum(r**2)
+    def jacobian(theta):
         if loss == "one-step" and len(model.mlp.layers) == 2:
             J = _onestep_jacobian(net(theta), data["X"]) / 1.0
-            J = jnp.concatenate([J, jnp.sqrt(weight_decay * n_res) * jnp.eye(P, dtype=J.dtype)])
-        else:
-            J = jax.jacfwd(resid)(theta)
-        g = J.T @ r
-        H = J.T @ J
+            return jnp.concatenate([J, jnp.sqrt(weight_decay * n_res) * jnp.eye(P, dtype=J.dtype)])
+        return jax.jacfwd(resid)(theta)
 
-        def try_step(mu_c):
-            op = lx.MatrixLinearOperator(H + mu_c * jnp.eye(P), lx.positive_semidefinite_tag)
-            d = lx.linear_solve(op, g, lx.Cholesky(), throw=False).value
-            th_new = theta - d
-            c_new = jnp.sum(resid(th_new) ** 2)
-            return mu_c, th_new, c_new
-
-        def inner_cond(c):
-            mu_c, _, c_new = c
-            return ((c_new >= cost) | ~jnp.isfinite(c_new)) & (mu_c <= 1e10)
-
-        mu_c, th_new, c_new = jax.lax.while_loop(
-            inner_cond, lambda c: try_step(c[0] * 10.0), try_step(mu)
-        )
-        ok = (c_new < cost) & jnp.isfinite(c_new)
-        theta = jnp.where(ok, th_new, theta)
-        mu = jnp.where(ok, mu_c * 0.1, mu_c)
-        tr = jnp.where(ok, c_new, cost) / n_res
-        va = val_loss(theta)
-        improved = va < s["best_val"]
-        fails = jnp.where(improved, 0, s["fails"] + 1)
-        code = jnp.where(use_val & (fails >= max_fail), 1, -1)
-        code = jnp.where(~ok, 2, code)
-        code = jnp.where(jnp.linalg.norm(g) < min_grad, 3, code)
-        return dict(
-            theta=theta,
-            mu=mu,
-            epoch=s["epoch"] + 1,
-            best_theta=jnp.where(improved, theta, s["best_theta"]),
-            best_val=jnp.where(improved, va, s["best_val"]),
-            best_epoch=jnp.where(improved, s["epoch"] + 1, s["best_epoch"]),
-            fails=fails,
-            code=code,
-            tr=s["tr"].at[s["epoch"]].set(tr),
-            va=s["va"].at[s["epoch"]].set(va),
-        )
-
-    nan = jnp.full(epochs, jnp.nan, theta0.dtype)
-    s0 = dict(
-        theta=theta0,
-        mu=jnp.asarray(mu0, theta0.dtype),
-        epoch=jnp.asarray(0),
-        best_theta=theta0,
-        best_val=jnp.asarray(jnp.inf, theta0.dtype),
-        best_epoch=jnp.asarray(0),
-        fails=jnp.asarray(0),
-        code=jnp.asarray(-1),
-        tr=nan,
-        va=nan,
-    )
-    s = jax.lax.while_loop(cond, body, s0)
+    s = trainlm(
+        resid, theta0, val=val_loss, epochs=epochs, max_fail=max_fail, mu0=mu0,
+        min_grad=min_grad, n_res=n_res, train_metric=lambda c: c / n_res, jacobian=jacobian,
+        use_val=use_val,
+    )  # fmt: skip
     final = s["best_theta"] if use_val else s["theta"]
-    code = jnp.where(s["code"] < 0, 0, s["code"])
-    return net(final), s["tr"], s["va"], s["epoch"], s["best_epoch"], code
+    return net(final), s["tr"], s["va"], s["epoch"], s["best_epoch"], s["code"]
 
 
 @eqx.filter_jit

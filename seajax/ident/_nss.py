@@ -49,14 +49,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
-import lineax as lx
 import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._data import IOData
-from ._statespace import horizon_label, initial_label
+from ._lm import trainlm
+from ._statespace import check_init_samples, horizon_label, initial_label
 
 __all__ = ["CascadeParams", "NSSModel", "NSSFit", "nss"]
 
@@ -204,13 +204,7 @@ class NSSModel(eqx.Module):
         initial_label(x0)
         if data.n_u != 1 or data.n_y != 1:
             raise ValueError(f"`data` must have n_u=1, n_y=1; got {data.n_u}, {data.n_y}")
-        if init_samples is not None and not (
-            isinstance(init_samples, (int, np.integer)) and 1 <= init_samples <= data.n_samples
-        ):
-            raise ValueError(
-                f"`init_samples` must be an int in [1, {data.n_samples}] or None; "
-                f"got {init_samples!r}"
-            )
+        check_init_samples(init_samples, data.n_samples)
         if isinstance(x0, str):
             if x0 == "estimate":
                 w = data.n_samples if init_samples is None else int(init_samples)
@@ -399,7 +393,6 @@ def nss(
 @eqx.filter_jit
 def _train_lm(model, x0, u, y, uv, yv, n_init: int, epochs: int, max_fail, mu0, min_grad):
     theta0, unravel = ravel_pytree((model.params, x0))
-    P = theta0.shape[0]
     s = model.level_std
 
     def split_theta(theta):
@@ -418,69 +411,10 @@ def _train_lm(model, x0, u, y, uv, yv, n_init: int, epochs: int, max_fail, mu0, 
         return jnp.where(jnp.isfinite(r), r, jnp.inf)
 
     n_res = y.shape[0]
-
-    def cond(st):
-        return (st["epoch"] < epochs) & (st["code"] < 0)
-
-    def body(st):
-        theta, mu = st["theta"], st["mu"]
-        r = resid(theta)
-        cost = jnp.sum(r**2)
-        J = jax.jacfwd(resid)(theta)
-        g = J.T @ r
-        JtJ = J.T @ J
-
-        def try_step(mu_c):
-            op = lx.MatrixLinearOperator(JtJ + mu_c * jnp.eye(P), lx.positive_semidefinite_tag)
-            d = lx.linear_solve(op, g, lx.Cholesky(), throw=False).value
-            th_new = theta - d
-            c_new = jnp.sum(resid(th_new) ** 2)
-            return mu_c, th_new, c_new
-
-        def inner_cond(c):
-            mu_c, _, c_new = c
-            return ((c_new >= cost) | ~jnp.isfinite(c_new)) & (mu_c <= 1e10)
-
-        mu_c, th_new, c_new = jax.lax.while_loop(
-            inner_cond, lambda c: try_step(c[0] * 10.0), try_step(mu)
-        )
-        ok = (c_new < cost) & jnp.isfinite(c_new)
-        theta = jnp.where(ok, th_new, theta)
-        mu = jnp.where(ok, mu_c * 0.1, mu_c)
-        tr = jnp.sqrt(jnp.where(ok, c_new, cost) / n_res) * s
-        va = val_rmse(theta)
-        improved = va < st["best_val"]
-        fails = jnp.where(improved, 0, st["fails"] + 1)
-        code = jnp.where(fails >= max_fail, 1, -1)
-        code = jnp.where(~ok, 2, code)
-        code = jnp.where(jnp.linalg.norm(g) < min_grad, 3, code)
-        return dict(
-            theta=theta,
-            mu=mu,
-            epoch=st["epoch"] + 1,
-            best_theta=jnp.where(improved, theta, st["best_theta"]),
-            best_val=jnp.where(improved, va, st["best_val"]),
-            best_epoch=jnp.where(improved, st["epoch"] + 1, st["best_epoch"]),
-            fails=fails,
-            code=code,
-            tr=st["tr"].at[st["epoch"]].set(tr),
-            va=st["va"].at[st["epoch"]].set(va),
-        )
-
-    nan = jnp.full(epochs, jnp.nan, theta0.dtype)
-    st0 = dict(
-        theta=theta0,
-        mu=jnp.asarray(mu0, theta0.dtype),
-        epoch=jnp.asarray(0),
-        best_theta=theta0,
-        best_val=val_rmse(theta0),
-        best_epoch=jnp.asarray(0),
-        fails=jnp.asarray(0),
-        code=jnp.asarray(-1),
-        tr=nan,
-        va=nan,
-    )
-    st = jax.lax.while_loop(cond, body, st0)
+    st = trainlm(
+        resid, theta0, val=val_rmse, epochs=epochs, max_fail=max_fail, mu0=mu0,
+        min_grad=min_grad, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res) * s,
+        best_val0=val_rmse(theta0),
+    )  # fmt: skip
     best, xb = split_theta(st["best_theta"])
-    code = jnp.where(st["code"] < 0, 0, st["code"])
-    return best, xb, st["tr"], st["va"], st["epoch"], st["best_epoch"], code
+    return best, xb, st["tr"], st["va"], st["epoch"], st["best_epoch"], st["code"]

@@ -49,6 +49,17 @@ def initial_label(x0, init_samples: int | None = None) -> str:
     return "x0 given"
 
 
+def check_init_samples(init_samples, n_samples: int) -> int | None:
+    """`init_samples` validated: `None` or an int in `[1, n_samples]` (ValueError otherwise)."""
+    if init_samples is not None and not (
+        isinstance(init_samples, (int, np.integer)) and 1 <= init_samples <= n_samples
+    ):
+        raise ValueError(
+            f"`init_samples` must be an int in [1, {n_samples}] or None; got {init_samples!r}"
+        )
+    return None if init_samples is None else int(init_samples)
+
+
 def _free_run(A, B, C, D, u, x0):
     def step(x, ut):
         return A @ x + B @ ut, C @ x + D @ ut
@@ -172,13 +183,7 @@ class StateSpaceModel(eqx.Module):
         initial_label(x0)
         u, y = self._uy(data)
         h = None if horizon is None else int(horizon)
-        if init_samples is not None and not (
-            isinstance(init_samples, (int, np.integer)) and 1 <= init_samples <= data.n_samples
-        ):
-            raise ValueError(
-                f"`init_samples` must be an int in [1, {data.n_samples}] or None; "
-                f"got {init_samples!r}"
-            )
+        check_init_samples(init_samples, data.n_samples)
         if isinstance(x0, str):
             if x0 == "estimate":
                 w = data.n_samples if init_samples is None else int(init_samples)

@@ -150,15 +150,14 @@ def run(kind: str, size: int) -> dict:
         import scipy.linalg as sl
 
         q, r = designs(size)
-        Aa, Ba = AA, BA
 
         def one(qi, ri):
             if kind == "lqr_control":
                 control.lqr(A4, BA[:4], qi * np.eye(5), [[ri * 1e-6]], integral_action=C_INT)
             else:
                 Rm = np.array([[ri * 1e-6]])
-                X = sl.solve_continuous_are(Aa, Ba, qi * np.eye(5), Rm)
-                np.linalg.solve(Rm, Ba.T @ X)
+                X = sl.solve_continuous_are(AA, BA, qi * np.eye(5), Rm)
+                np.linalg.solve(Rm, BA.T @ X)
 
         one(q[0], r[0])
         t0 = time.perf_counter()

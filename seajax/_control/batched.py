@@ -152,7 +152,8 @@ def lqr_batched(
         *args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol,
         linsolve=linsolve,
     )  # fmt: skip
-    X, K, ok, res, its = (o[:n_batch] if o.ndim and o.shape[0] == total else o for o in out)
+    X, K, ok, res = (o[:n_batch] for o in out[:4])  # drop the padding
+    its = out[4]
     A_cl = args[0][:n_batch] - jnp.einsum("pij,pjk->pik", args[1][:n_batch], K)
     return LQRBatch(K=K, S=X, A_cl=A_cl, converged=ok, residual=res, iterations=its)
 

@@ -477,21 +477,32 @@ def care_batched(
     (`S^{-1}` from one batched partially pivoted LU; faster for small batches on a CPU,
     and more robust: with weights spanning eight decades, 99.9 % of designs converge
     against 92 % for the unpivoted sweep, measured on 2,000 random log-diagonal designs
-    of the benchmark plant), or `"auto"`: the sweep, then the designs it failed (badly
-    scaled weights) re-solved by `seajax.care` (pivoted LU, one Newton-Kleinman step),
-    `REPAIR_BLOCK` at a time; a batch without failures pays one `any`. LAPACK needs the
-    XLA flag that `import seajax` sets (see `seajax/_xla.py`).
+    of the benchmark plant), or `"auto"`: LAPACK for batches of fewer than
+    `AUTO_LAPACK_BELOW` designs (measured about 2.5x faster than the sweep for a
+    10-particle swarm); for larger ones the sweep (about 2x faster than LAPACK for
+    hundreds of designs), then the designs it failed (badly scaled weights) re-solved by
+    `seajax.care` (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time; a
+    batch without failures pays one `any`. LAPACK needs the XLA flag that
+    `import seajax` sets (see `seajax/_xla.py`).
     """
     if linsolve not in ("sweep", "lapack", "auto"):
         raise ValueError(f"`linsolve` must be 'sweep', 'lapack' or 'auto'; got {linsolve!r}")
     kw = dict(max_iter=max_iter, rtol=rtol, residual_tol=residual_tol)
+    if linsolve == "auto" and _n_batch(A, B, Q, R) < AUTO_LAPACK_BELOW:
+        linsolve = "lapack"
     if linsolve != "auto":
         return _care_batched(A, B, Q, R, inverse=linsolve, **kw)
     X, K, st = _care_batched(A, B, Q, R, inverse="sweep", **kw)
     return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol)
 
 
+AUTO_LAPACK_BELOW = 64  # batch size below which `linsolve="auto"` uses LAPACK (measured)
 REPAIR_BLOCK = 16  # designs re-solved per round by `care_batched(linsolve="auto")`
+
+
+def _n_batch(*xs):
+    """The common trailing batch size of `(n, m[, P])` arguments (1 when none is batched)."""
+    return max([jnp.shape(x)[2] if jnp.ndim(x) == 3 else 1 for x in xs])
 
 
 def _repair(A, B, Q, R, X, K, st, *, residual_tol):
@@ -533,8 +544,7 @@ def _repair(A, B, Q, R, X, K, st, *, residual_tol):
 
 def _care_batched(A, B, Q, R, *, max_iter, rtol, residual_tol, inverse):
     A = jnp.asarray(A, dtype=jnp.result_type(float))
-    shapes = [jnp.shape(x) for x in (A, B, Q, R)]
-    n_batch = max([s[2] if len(s) == 3 else 1 for s in shapes])
+    n_batch = _n_batch(A, B, Q, R)
     A, B, Q, R = (_bcast(x, n_batch) for x in (A, B, Q, R))
     n = A.shape[0]
     _inverse = _sweep_inverse if inverse == "sweep" else _lapack_inverse
@@ -691,8 +701,7 @@ def exact_cost_batched(
     if not isinstance(n_samples, int) or n_samples < 1:
         raise ValueError(f"`n_samples` must be a positive int; got {n_samples!r}")
     args = [A, B_u, B_w, K, C]
-    shapes = [jnp.shape(x) for x in args]
-    P = max([s[2] if len(s) == 3 else 1 for s in shapes])
+    P = _n_batch(*args)
     A, B_u, B_w, K, C = (_bcast(x, P) for x in args)
     n, nu, nw = A.shape[0], B_u.shape[1], B_w.shape[1]
     ny = C.shape[0]

@@ -47,7 +47,6 @@ from .._plant.linear import linear_model
 __all__ = ["LQRTask", "pso_lqr_task", "PARAMETRISATIONS", "bryson_log_weights"]
 
 PARAMETRISATIONS = ("paper", "log_diag")
-AUTO_LAPACK_BELOW = 64  # swarm size below which `linsolve="auto"` uses LAPACK (measured)
 _DEG = math.pi / 180
 
 
@@ -61,13 +60,10 @@ class LQRTask(eqx.Module):
     scaled: the `1e-9` of the task), `r_scale` (`R = r_w r_scale`), `n_samples` and
     `parametrisation` (static); `params` and `scenario` (the same job for
     `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
-    inside `fitness_batch`'s sign iteration: `"lapack"` (one batched pivoted LU per
-    iteration; measured about 2.5x faster than `"sweep"` for a 10-particle swarm on a
-    2-core CPU), `"sweep"` (plain `jnp`, no LAPACK; about 2x faster than LAPACK for
-    chunks of hundreds of particles, but unpivoted: it fails about 8 % of `"log_diag"`
-    designs whose weights span the whole box) or `"auto"` (default): LAPACK for swarms
-    of fewer than `AUTO_LAPACK_BELOW` particles, otherwise `care_batched`'s `"auto"`
-    (the sweep, and LAPACK only for a batch in which a design failed).
+    inside `fitness_batch`'s sign iteration, `care_batched`'s option: `"auto"` (default:
+    LAPACK for small swarms; for large ones the unpivoted sweep, which fails about 8 %
+    of `"log_diag"` designs whose weights span the whole box, and those designs
+    re-solved by `seajax.care`), `"lapack"` or `"sweep"`.
     """
 
     A: Float[Array, "n n"]
@@ -171,10 +167,7 @@ class LQRTask(eqx.Module):
             w = 10.0**P.T  # (n + m, P)
             Q = w[:n][None, :, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
             R = (w[n:] * self.r_scale)[None, :, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
-        linsolve = self.linsolve
-        if linsolve == "auto" and P.shape[0] < AUTO_LAPACK_BELOW:
-            linsolve = "lapack"
-        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=linsolve)
+        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=self.linsolve)
         J = exact_cost_batched(
             self.A, self.B_u, self.B_w, K, self.signal, dt=self.dt, n_samples=self.n_samples,
             C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),

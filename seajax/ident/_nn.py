@@ -37,7 +37,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._data import IOData, experiments
-from ._lm import trainlm
+from ._lm import STOP_CODES, trainlm
 
 __all__ = ["NNModel", "NNFit", "nn"]
 
@@ -197,7 +197,7 @@ class NNFit(eqx.Module):
 
     @property
     def stop_reason(self) -> str:
-        return ("max_epochs", "validation", "mu_max", "min_grad")[int(self.stop_code)]
+        return STOP_CODES[int(self.stop_code)]
 
 
 def nn(

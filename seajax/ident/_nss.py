@@ -55,7 +55,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._data import IOData
-from ._lm import trainlm
+from ._lm import STOP_CODES, trainlm
 from ._statespace import check_init_samples, horizon_label, initial_label
 
 __all__ = ["CascadeParams", "NSSModel", "NSSFit", "nss"]
@@ -266,7 +266,7 @@ class NSSFit(eqx.Module):
 
     @property
     def stop_reason(self) -> str:
-        return ("max_epochs", "validation", "mu_max", "min_grad")[int(self.stop_code)]
+        return STOP_CODES[int(self.stop_code)]
 
 
 def nss(

@@ -115,8 +115,9 @@ from ._tune.task import LQRTask as LQRTask
 from ._tune.task import bryson_log_weights as bryson_log_weights
 from ._tune.task import pso_lqr_task as pso_lqr_task
 
-# --- identification (issue 5): `seajax.ident` is a subpackage ---
-from . import ident as ident
+# --- identification (issue 5): `seajax.ident` is a subpackage, imported on first use
+# (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
+# tuning does not need, and `import seajax` stays about 0.3 s lighter.
 
 # --- design (issue 7) ---
 from ._design.codesign import CoDesignResult as CoDesignResult
@@ -153,3 +154,15 @@ from ._design.safety import safety_report as safety_report
 from ._design.safety import select_safe as select_safe
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    if name == "ident":
+        import importlib
+
+        return importlib.import_module(".ident", __name__)
+    raise AttributeError(f"module 'seajax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + ["ident"])

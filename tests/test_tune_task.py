@@ -71,10 +71,9 @@ def test_fast_path_agrees_with_general_path_in_both_parametrisations(task, fast,
 
 
 def test_large_log_diag_swarm_has_no_spurious_failures(task, general):
-    """Above AUTO_LAPACK_BELOW particles the sweep runs; designs it fails are re-solved."""
+    """The sweep fails some badly scaled designs; `linsolve="auto"` re-solves them."""
     tl = task.with_parametrisation("log_diag")
     L = jr.uniform(jr.PRNGKey(4), (96, 6), minval=-2.0, maxval=6.0)
-    assert L.shape[0] >= seajax._control.exact_cost.AUTO_LAPACK_BELOW
     sweep = np.asarray(dataclasses.replace(tl, linsolve="sweep").fitness_batch(L))
     auto = np.asarray(tl.fitness_batch(L))
     lost = np.flatnonzero(~np.isfinite(sweep))

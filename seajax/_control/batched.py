@@ -101,9 +101,9 @@ def lqr_batched(
     Same CARE as `seajax.care` (SciPy's form), solved by `seajax.care_batched` without
     Newton polishing: `S` agrees with SciPy to about 1e-11 relative over the PSO box of
     the benchmark task (tested); `residual` is reported per design. `linsolve` is
-    `care_batched`'s: `"auto"` (default) runs the unpivoted sweep and re-solves a chunk
-    with LAPACK's pivoted LU only when one of its designs failed (badly scaled weights),
-    `"sweep"` or `"lapack"` force one. Call it under `jax.jit` for repeated use.
+    `care_batched`'s: `"auto"` (default) runs the unpivoted sweep and re-solves the
+    designs it failed (badly scaled weights) with `seajax.care` (pivoted LU, a Newton
+    step), `"sweep"` or `"lapack"` force one. Call it under `jax.jit` for repeated use.
 
     **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
     """

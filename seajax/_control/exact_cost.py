@@ -378,20 +378,21 @@ def _sweep_inverse(S):
     No pivoting: every leading Schur complement must be nonzero, which holds for
     definite and quasi-definite matrices ($[[P, B^\top], [B, -N]]$, `P`, `N` positive
     definite, in that order). About $n^3$ flops; the pivots' product is $\det S$.
+
+    Each pivot is a rank-one update and two static in-place row/column writes. Written
+    with `jnp.where` on index masks instead, XLA's CPU fusion re-derived every pivot from
+    all earlier ones inside each later kernel: measured 7x slower for a 10-design batch
+    inside the sign iteration (1.36 ms against 0.19 ms per CARE), equal for 500.
     """
     n = S.shape[0]
-    idx = jnp.arange(n)
     logdet = jnp.zeros(S.shape[2:], S.dtype)
     for k in range(n):
         d = S[k, k]
         col = S[:, k]
         inv_d = 1.0 / d
-        upd = S - col[:, None] * col[None, :] * inv_d
-        scaled = col * inv_d
-        in_k_row = (idx == k)[:, None, None]
-        in_k_col = (idx == k)[None, :, None]
-        S = jnp.where(in_k_row, scaled[None, :], jnp.where(in_k_col, scaled[:, None], upd))
-        S = jnp.where(in_k_row & in_k_col, -inv_d, S)
+        scaled = (col * inv_d).at[k].set(-inv_d)
+        S = S - col[:, None] * col[None, :] * inv_d
+        S = S.at[k, :].set(scaled).at[:, k].set(scaled)
         logdet = logdet + jnp.log(jnp.abs(d))
     return -S, logdet
 
@@ -449,7 +450,7 @@ def care_batched(
     max_iter: int = 40,
     rtol: float = 1e-11,
     residual_tol: float = 1e-6,
-    linsolve: str = "sweep",
+    linsolve: str = "auto",
 ):
     r"""Stabilising CARE solutions for a batch, particle axis last.
 
@@ -473,30 +474,26 @@ def care_batched(
     spanning eight decades it reaches ~1e-7 while `X` still matches SciPy to ~1e-9,
     hence the default `residual_tol = 1e-6`.
 
-    `linsolve`: `"sweep"` (plain `jnp`, no LAPACK; fastest for large batches), `"lapack"`
-    (`S^{-1}` from one batched partially pivoted LU; faster for small batches on a CPU,
-    and more robust: with weights spanning eight decades, 99.9 % of designs converge
-    against 92 % for the unpivoted sweep, measured on 2,000 random log-diagonal designs
-    of the benchmark plant), or `"auto"`: LAPACK for batches of fewer than
-    `AUTO_LAPACK_BELOW` designs (measured about 2.5x faster than the sweep for a
-    10-particle swarm); for larger ones the sweep (about 2x faster than LAPACK for
-    hundreds of designs), then the designs it failed (badly scaled weights) re-solved by
-    `seajax.care` (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time; a
-    batch without failures pays one `any`. LAPACK needs the XLA flag that
+    `linsolve`: `"sweep"` (plain `jnp`, no LAPACK; the fastest at every batch size on a
+    CPU: for the benchmark plant 0.19 ms against 0.43 ms per CARE of a 10-design batch,
+    14 us against 39 us per design in batches of 500), `"lapack"` (`S^{-1}` from one
+    batched partially pivoted LU; more robust: with weights spanning eight decades,
+    99.9 % of designs converge against 92 % for the unpivoted sweep, measured on 2,000
+    random log-diagonal designs of the benchmark plant), or `"auto"` (the default): the
+    sweep, then the designs it failed (badly scaled weights) re-solved by `seajax.care`
+    (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time; a batch without
+    failures pays one `any`. LAPACK needs the XLA flag that
     `import seajax` sets (see `seajax/_xla.py`).
     """
     if linsolve not in ("sweep", "lapack", "auto"):
         raise ValueError(f"`linsolve` must be 'sweep', 'lapack' or 'auto'; got {linsolve!r}")
     kw = dict(max_iter=max_iter, rtol=rtol, residual_tol=residual_tol)
-    if linsolve == "auto" and _n_batch(A, B, Q, R) < AUTO_LAPACK_BELOW:
-        linsolve = "lapack"
     if linsolve != "auto":
         return _care_batched(A, B, Q, R, inverse=linsolve, **kw)
     X, K, st = _care_batched(A, B, Q, R, inverse="sweep", **kw)
     return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol)
 
 
-AUTO_LAPACK_BELOW = 64  # batch size below which `linsolve="auto"` uses LAPACK (measured)
 REPAIR_BLOCK = 16  # designs re-solved per round by `care_batched(linsolve="auto")`
 
 
@@ -571,9 +568,10 @@ def _care_batched(A, B, Q, R, *, max_iter, rtol, residual_tol, inverse):
         Sinv, logdet = _inverse(S)
         scale = jnp.exp(logdet / (2 * n))
         S_new = 0.5 * (S / scale + scale * jsj(Sinv))
-        S_new = 0.5 * (S_new + _bT(S_new))
-        change = jnp.sqrt(jnp.sum((S_new - S) ** 2, axis=(0, 1)))
-        size = jnp.sqrt(jnp.sum(S_new**2, axis=(0, 1)))
+        if inverse == "lapack":  # the sweep and J' X J' keep S exactly symmetric; LU does not
+            S_new = 0.5 * (S_new + _bT(S_new))
+        change2, size2 = jnp.sum(jnp.stack([(S_new - S) ** 2, S_new**2]), axis=(1, 2))
+        change, size = jnp.sqrt(change2), jnp.sqrt(size2)
         S_new = jnp.where(done, S, S_new)
         done = done | (change <= rtol * size) | ~jnp.isfinite(change)
         return S_new, done, it + 1
@@ -607,17 +605,19 @@ def _balance_exponents(X, passes=2):
     column 1-norms within a factor 2 of each other; the scaling is exact in floating point.
     """
     n = X.shape[0]
-    off = 1.0 - jnp.eye(n, dtype=X.dtype)[:, :, None]
-    A = jnp.abs(X) * off
-    d = jnp.ones((n,) + X.shape[2:], X.dtype)
-    idx = jnp.arange(n)[:, None]
-    for _ in range(passes):
-        for i in range(n):
-            Ab = A * d[None, :] / d[:, None]
-            r, c = jnp.sum(Ab[i], axis=0), jnp.sum(Ab[:, i], axis=0)
-            ok = (r > 0) & (c > 0)
-            f = jnp.exp2(jnp.where(ok, jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0))), 0.0))
-            d = jnp.where(idx == i, d * f[None], d)
+    A = jnp.abs(X) * (1.0 - jnp.eye(n, dtype=X.dtype)[:, :, None])
+
+    def one(k, d):  # balance row/column i = k mod n against the rest
+        i = k % n
+        row = jax.lax.dynamic_index_in_dim(A, i, axis=0, keepdims=False)  # (n, P)
+        col = jax.lax.dynamic_index_in_dim(A, i, axis=1, keepdims=False)
+        di = jax.lax.dynamic_index_in_dim(d, i, axis=0, keepdims=False)
+        r, c = jnp.sum(row * d, axis=0) / di, jnp.sum(col / d, axis=0) * di
+        ok = (r > 0) & (c > 0)
+        f = jnp.exp2(jnp.where(ok, jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0))), 0.0))
+        return jax.lax.dynamic_update_index_in_dim(d, di * f, i, axis=0)
+
+    d = jax.lax.fori_loop(0, passes * n, one, jnp.ones((n,) + X.shape[2:], X.dtype))
     return d
 
 
@@ -628,8 +628,9 @@ def _expm_foh_batched(X, Y, gamma, *, theta=1.0, degree=18, max_squarings=40):
     $F_2 = \gamma\sum_j X^j Y/(j+2)!$: the exact FOH/ZOH discretisation blocks
     (`c2d`'s Van Loan matrix). `X` is first balanced by a power-of-two diagonal
     similarity $D$ (exact; SI-unit models have entries spanning many decades), then a
-    Taylor series of degree `degree` (Horner, truncation $\theta^{19}/19! \approx
-    8\cdot10^{-18}$) after scaling by $2^{-s}$, $s = \lceil\log_2(\|D^{-1}XD\|_1/\theta)\rceil$
+    Taylor series of degree 19 for `degree=18` (rounded up to a multiple of four terms;
+    Paterson-Stockmeyer, 8 batched products instead of 18 for Horner; truncation
+    $\theta^{20}/20! \approx 4\cdot10^{-19}$) after scaling by $2^{-s}$, $s = \lceil\log_2(\|D^{-1}XD\|_1/\theta)\rceil$
     per design, then `s` squarings of the block-triangular structure (designs needing
     fewer are masked, so results do not depend on the batch).
     """
@@ -642,17 +643,28 @@ def _expm_foh_batched(X, Y, gamma, *, theta=1.0, degree=18, max_squarings=40):
     s = s.astype(jnp.int32)
     sc = jnp.ldexp(jnp.ones_like(norm), -s)  # 2^-s, exact
     Xs, Ys, gs = X * sc, Y * sc, gamma * sc
-    I = _beye(n, X)
+    # Paterson-Stockmeyer: the three series p_t(X) = sum_j X^j/(j+t)!, t = 0, 1, 2, side by
+    # side, in powers of X^4: 3 products for X^2..X^4, one per chunk of four terms, one for Y.
+    step = 4
+    chunks = -(-(degree + 1) // step)
     fact = [1.0]
-    for j in range(1, degree + 3):
+    for j in range(1, chunks * step + 3):
         fact.append(fact[-1] * j)
+    I = _beye(n, X)
+    X2 = _bmm(Xs, Xs)
+    pw = [I, Xs, X2, _bmm(X2, Xs)]
+    X4 = _bmm(X2, X2)
 
-    def coeff(j):  # [I/j!, Y/(j+1)!, g Y/(j+2)!]
-        return jnp.concatenate([I / fact[j], Ys / fact[j + 1], Ys * (gs / fact[j + 2])], axis=1)
+    def chunk(i):  # sum_r X^r [1/(4i+r)!, 1/(4i+r+1)!, 1/(4i+r+2)!], (n, 3n, P)
+        return jnp.concatenate(
+            [sum(pw[r] / fact[step * i + r + t] for r in range(step)) for t in range(3)], axis=1
+        )
 
-    U = coeff(degree)
-    for j in range(degree - 1, -1, -1):
-        U = coeff(j) + _bmm(Xs, U)
+    Pm = chunk(chunks - 1)
+    for i in range(chunks - 2, -1, -1):
+        Pm = chunk(i) + _bmm(X4, Pm)
+    F = _bmm(jnp.concatenate([Pm[:, n : 2 * n], Pm[:, 2 * n :]], axis=0), Ys)  # (2n, m, P)
+    U = jnp.concatenate([Pm[:, :n], F[:n], F[n:] * gs], axis=1)
 
     def body(i, c):
         U, g = c
@@ -746,8 +758,6 @@ def exact_cost_batched(
             y = _bmm(G, y)
         m >>= 1
         if m:
-            GP = _bmm(_bT(G), Pm)
-            Pm = Pm + _bmm(GP, G)
-            Pm = 0.5 * (Pm + _bT(Pm))
+            Pm = Pm + _bmm(_bmm(_bT(G), Pm), G)  # only its symmetric part enters y'Pm y
             G = _bmm(G, G)
     return dt_ * acc

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import diffrax as dfx
 import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -48,6 +47,7 @@ def integrate(
     early (`max_steps` reached, step size collapsed) or the state becomes NaN or inf.
     The trajectory is never silently truncated.
     """
+    import diffrax as dfx  # here, not at import: `import seajax` stays light
     ts = jnp.asarray(ts)
     if ts.ndim != 1 or ts.shape[0] < 1:
         raise ValueError(f"`ts` must be a 1-D array of output times; got shape {ts.shape}")

@@ -61,9 +61,9 @@ class LQRTask(eqx.Module):
     `parametrisation` (static); `params` and `scenario` (the same job for
     `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
     inside `fitness_batch`'s sign iteration, `care_batched`'s option: `"auto"` (default:
-    LAPACK for small swarms; for large ones the unpivoted sweep, which fails about 8 %
-    of `"log_diag"` designs whose weights span the whole box, and those designs
-    re-solved by `seajax.care`), `"lapack"` or `"sweep"`.
+    the unpivoted sweep, which fails about 8 % of `"log_diag"` designs whose weights
+    span the whole box, and those designs re-solved by `seajax.care`), `"lapack"` or
+    `"sweep"`.
     """
 
     A: Float[Array, "n n"]
@@ -208,26 +208,14 @@ def pso_lqr_task(
             f"`horizon` must be a positive multiple of `dt`; got horizon={horizon}, dt={dt}"
         )
     params = SEAParams() if params is None else params
-    lm = linear_model(params)
-    A4, Bu4, Bd4 = lm.A, lm.B_control, lm.B_disturbance
-    dtype = A4.dtype
-    Ci = jnp.array([[0.0, 0.0, 1.0, 0.0]], dtype)
-    A = jnp.block([[A4, jnp.zeros((4, 1), dtype)], [Ci, jnp.zeros((1, 1), dtype)]])
-    B_u = jnp.concatenate([Bu4, jnp.zeros((1, 1), dtype)], axis=0)
-    b_r = jnp.array([[0.0], [0.0], [0.0], [0.0], [-1.0]], dtype)
-    b_d = jnp.concatenate([Bd4, jnp.zeros((1, 1), dtype)], axis=0)
-    B_w = jnp.concatenate([b_r, b_d], axis=1)
-    C = jnp.array([[0.0, 0.0, 1.0, 0.0, 0.0]], dtype)
-    D = jnp.array([[-1.0, 0.0]], dtype)
-    omega = (theta_end - theta_start) / horizon
-    mg = params.forearm_mass * params.g
-    signal = step_signal(jnp.array([reference, 0.0], dtype)) + sine_signal(
-        jnp.stack([jnp.zeros((), dtype), jnp.asarray(mg, dtype)]), omega, theta_start
-    )
+    A, B_u, B_w, C, D, signal, arrs = _task_arrays(
+        params, reference, (theta_end - theta_start) / horizon, theta_start,
+        (dt, effort_weight, r_scale),
+    )  # fmt: skip
+    dt_, effort_weight_, r_scale_ = arrs
     return LQRTask(
         A=A, B_u=B_u, B_w=B_w, C=C, D=D, signal=signal,
-        dt=jnp.asarray(dt, dtype), effort_weight=jnp.asarray(effort_weight, dtype),
-        r_scale=jnp.asarray(r_scale, dtype), params=params,
+        dt=dt_, effort_weight=effort_weight_, r_scale=r_scale_, params=params,
         scenario=Scenario(
             reference=StepReference(amplitude=reference),
             disturbances=(ForearmLoad(mass=params.forearm_mass, g=params.g, theta_start=theta_start,
@@ -264,3 +252,25 @@ def bryson_log_weights(
     rr = -2 * jnp.log10(jnp.asarray(u_max, task.A.dtype)) - jnp.log10(task.r_scale)
     lo, hi = task.with_parametrisation("log_diag").bounds
     return jnp.clip(jnp.concatenate([q, rr[None]]), lo, hi)
+
+
+@eqx.filter_jit
+def _task_arrays(params, reference, omega, theta_start, scalars):
+    """The task's matrices and exo-signal, built in one compiled call (eagerly, the ~40
+    small operations cost about a second of one-off compilations at a cold start)."""
+    lm = linear_model(params)
+    A4, Bu4, Bd4 = lm.A, lm.B_control, lm.B_disturbance
+    dtype = A4.dtype
+    Ci = jnp.array([[0.0, 0.0, 1.0, 0.0]], dtype)
+    A = jnp.block([[A4, jnp.zeros((4, 1), dtype)], [Ci, jnp.zeros((1, 1), dtype)]])
+    B_u = jnp.concatenate([Bu4, jnp.zeros((1, 1), dtype)], axis=0)
+    b_r = jnp.array([[0.0], [0.0], [0.0], [0.0], [-1.0]], dtype)
+    b_d = jnp.concatenate([Bd4, jnp.zeros((1, 1), dtype)], axis=0)
+    B_w = jnp.concatenate([b_r, b_d], axis=1)
+    C = jnp.array([[0.0, 0.0, 1.0, 0.0, 0.0]], dtype)
+    D = jnp.array([[-1.0, 0.0]], dtype)
+    mg = params.forearm_mass * params.g
+    signal = step_signal(jnp.array([reference, 0.0], dtype)) + sine_signal(
+        jnp.stack([jnp.zeros((), dtype), jnp.asarray(mg, dtype)]), omega, theta_start
+    )
+    return A, B_u, B_w, C, D, signal, tuple(jnp.asarray(x, dtype) for x in scalars)

@@ -614,7 +614,8 @@ def _balance_exponents(X, passes=2):
         di = jax.lax.dynamic_index_in_dim(d, i, axis=0, keepdims=False)
         r, c = jnp.sum(row * d, axis=0) / di, jnp.sum(col / d, axis=0) * di
         ok = (r > 0) & (c > 0)
-        f = jnp.exp2(jnp.where(ok, jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0))), 0.0))
+        e = jnp.round(0.5 * jnp.log2(jnp.where(ok, r / c, 1.0)))
+        f = jnp.exp2(jnp.where(ok, e, 0.0))
         return jax.lax.dynamic_update_index_in_dim(d, di * f, i, axis=0)
 
     d = jax.lax.fori_loop(0, passes * n, one, jnp.ones((n,) + X.shape[2:], X.dtype))
@@ -630,9 +631,10 @@ def _expm_foh_batched(X, Y, gamma, *, theta=1.0, degree=18, max_squarings=40):
     similarity $D$ (exact; SI-unit models have entries spanning many decades), then a
     Taylor series of degree 19 for `degree=18` (rounded up to a multiple of four terms;
     Paterson-Stockmeyer, 8 batched products instead of 18 for Horner; truncation
-    $\theta^{20}/20! \approx 4\cdot10^{-19}$) after scaling by $2^{-s}$, $s = \lceil\log_2(\|D^{-1}XD\|_1/\theta)\rceil$
-    per design, then `s` squarings of the block-triangular structure (designs needing
-    fewer are masked, so results do not depend on the batch).
+    $\theta^{20}/20! \approx 4\cdot10^{-19}$) after scaling by $2^{-s}$,
+    $s = \lceil\log_2(\|D^{-1}XD\|_1/\theta)\rceil$ per design, then `s` squarings of
+    the block-triangular structure (designs needing fewer are masked, so results do not
+    depend on the batch).
     """
     n, m = X.shape[0], Y.shape[1]
     d = _balance_exponents(X)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -13,6 +14,9 @@ from .discretize import lsim
 from .linear import linear_field, linear_model
 from .signals import SampledInput
 from .stepper import DRIVES, stepper_field, stepper_initial_state
+
+if TYPE_CHECKING:  # diffrax itself is imported where it is used
+    import diffrax as dfx
 
 __all__ = ["simulate", "integrate", "MODELS"]
 
@@ -48,6 +52,7 @@ def integrate(
     The trajectory is never silently truncated.
     """
     import diffrax as dfx  # here, not at import: `import seajax` stays light
+
     ts = jnp.asarray(ts)
     if ts.ndim != 1 or ts.shape[0] < 1:
         raise ValueError(f"`ts` must be a 1-D array of output times; got shape {ts.shape}")
@@ -206,6 +211,3 @@ def simulate(
         max_steps=max_steps,
         jump_ts=jumps,
     )
-
-
-

@@ -2,9 +2,22 @@
 
 seajax sets the flag itself on import (see `seajax/_xla.py`); it is set here too so that
 tests that import JAX before seajax are covered.
+
+One JAX compilation cache for the whole run, empty at its start: the pytest-xdist workers
+and the notebooks and command lines the tests start in subprocesses share compiled
+programs (the same PSO task, pipeline and solvers are compiled in many of them) instead
+of compiling each again. A user's own `JAX_COMPILATION_CACHE_DIR` is left alone.
 """
 
+import atexit
 import os
+import shutil
+import tempfile
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="seajax-tests-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):

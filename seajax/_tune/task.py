@@ -61,9 +61,10 @@ class LQRTask(eqx.Module):
     `parametrisation` (static); `params` and `scenario` (the same job for
     `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
     inside `fitness_batch`'s sign iteration, `care_batched`'s option: `"auto"` (default:
-    the unpivoted sweep, which fails about 8 % of `"log_diag"` designs whose weights
-    span the whole box, and those designs re-solved by `seajax.care`), `"lapack"` or
-    `"sweep"`.
+    the unpivoted sweep, and the designs it fails re-solved by `seajax.care`; for
+    `"log_diag"` swarms of fewer than 64 particles LAPACK's pivoted LU instead, because
+    the sweep fails about 9 % of designs whose weights span that box, and a small swarm
+    would pay the repair in most iterations), `"lapack"` or `"sweep"`.
     """
 
     A: Float[Array, "n n"]
@@ -167,7 +168,12 @@ class LQRTask(eqx.Module):
             w = 10.0**P.T  # (n + m, P)
             Q = w[:n][None, :, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
             R = (w[n:] * self.r_scale)[None, :, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
-        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=self.linsolve)
+        linsolve = self.linsolve
+        if linsolve == "auto" and self.parametrisation == "log_diag" and P.shape[0] < 64:
+            # about 9 % of log-diagonal designs fail the unpivoted sweep, so a small swarm
+            # would pay the repair in most iterations: LAPACK's pivoted LU is faster here
+            linsolve = "lapack"
+        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=linsolve)
         J = exact_cost_batched(
             self.A, self.B_u, self.B_w, K, self.signal, dt=self.dt, n_samples=self.n_samples,
             C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),

@@ -165,4 +165,4 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(list(globals()) + ["ident"])
+    return sorted(set(globals()) | {"ident"})

@@ -50,6 +50,11 @@ PARAMETRISATIONS = ("paper", "log_diag")
 _DEG = math.pi / 180
 
 
+# "log_diag" swarms smaller than this use LAPACK inside `fitness_batch` (measured: robust
+# tuning, 20 particles x 32 patients, 43.6 s with the sweep + repair, 36.5 s with LAPACK)
+LOG_DIAG_LAPACK_BELOW = 64
+
+
 class LQRTask(eqx.Module):
     r"""An LQR tuning job: LQI plant, exo-system inputs, sampled quadratic cost.
 
@@ -62,9 +67,10 @@ class LQRTask(eqx.Module):
     `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
     inside `fitness_batch`'s sign iteration, `care_batched`'s option: `"auto"` (default:
     the unpivoted sweep, and the designs it fails re-solved by `seajax.care`; for
-    `"log_diag"` swarms of fewer than 64 particles LAPACK's pivoted LU instead, because
-    the sweep fails about 9 % of designs whose weights span that box, and a small swarm
-    would pay the repair in most iterations), `"lapack"` or `"sweep"`.
+    `"log_diag"` swarms of fewer than `LOG_DIAG_LAPACK_BELOW` particles LAPACK's
+    pivoted LU instead, because the sweep fails about 9 % of designs whose weights span
+    that box, and a small swarm would pay the repair in most iterations), `"lapack"` or
+    `"sweep"`.
     """
 
     A: Float[Array, "n n"]
@@ -169,7 +175,8 @@ class LQRTask(eqx.Module):
             Q = w[:n][None, :, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
             R = (w[n:] * self.r_scale)[None, :, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
         linsolve = self.linsolve
-        if linsolve == "auto" and self.parametrisation == "log_diag" and P.shape[0] < 64:
+        small = P.shape[0] < LOG_DIAG_LAPACK_BELOW
+        if linsolve == "auto" and self.parametrisation == "log_diag" and small:
             # about 9 % of log-diagonal designs fail the unpivoted sweep, so a small swarm
             # would pay the repair in most iterations: LAPACK's pivoted LU is faster here
             linsolve = "lapack"

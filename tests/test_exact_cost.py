@@ -10,7 +10,7 @@ import scipy.signal as ss
 from _oracles import pso_task_reference
 
 import seajax
-from seajax._control.exact_cost import _expm_foh_batched, _sweep_inverse
+from seajax._control.exact_cost import _bmm, _expm_foh_batched, _sweep_inverse
 
 DT = 1e-3
 
@@ -139,6 +139,47 @@ def test_batched_kernels_against_scipy():
             np.asarray(F1[:, :, p] - F2[:, :, p]), np.asarray(B0), rtol=1e-9, atol=1e-12
         )
         np.testing.assert_allclose(np.asarray(F2[:, :, p]), np.asarray(B1), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 7, 10])
+def test_sweep_inverse_even_and_odd_sizes(n):
+    """2x2 pivot blocks and a last 1x1 block: inverse, log|det|, exact symmetry."""
+    rng = np.random.default_rng(n)
+    M = rng.normal(size=(4, n, n))
+    S = M @ np.swapaxes(M, 1, 2) + n * np.eye(n)
+    S[:, n // 2 :, n // 2 :] *= -1  # quasi-definite: [[P, B'], [B, -N]]
+    S[:, : n // 2, n // 2 :] *= 0.3
+    S[:, n // 2 :, : n // 2] *= 0.3
+    Si, logdet = _sweep_inverse(jnp.asarray(np.moveaxis(S, 0, -1)))
+    Si = np.moveaxis(np.asarray(Si), -1, 0)
+    np.testing.assert_allclose(Si, np.linalg.inv(S), rtol=1e-10, atol=1e-13)
+    np.testing.assert_array_equal(Si, np.swapaxes(Si, 1, 2))
+    np.testing.assert_allclose(np.asarray(logdet), np.linalg.slogdet(S)[1], rtol=1e-12, atol=1e-13)
+
+
+def test_batched_product_matches_einsum_under_jit_and_vmap():
+    """`_bmm` (fenced broadcast multiply-adds) is the matrix product, also under an outer vmap."""
+    rng = np.random.default_rng(2)
+    X, Y = rng.normal(size=(3, 4, 6)), rng.normal(size=(4, 2, 6))
+    ref = np.einsum("ikp,kjp->ijp", X, Y)
+    np.testing.assert_allclose(np.asarray(jax.jit(_bmm)(X, Y)), ref, rtol=1e-13, atol=1e-14)
+    Y1 = np.broadcast_to(Y[:, :, :1], Y.shape)  # an operand with one design broadcasts
+    np.testing.assert_allclose(
+        np.asarray(_bmm(X, Y[:, :, :1])), np.einsum("ikp,kjp->ijp", X, Y1), rtol=1e-13, atol=1e-14
+    )
+    Xv = rng.normal(size=(5, 3, 4, 6))  # outer batch of 5 over X only, then over both
+    out = jax.vmap(_bmm, in_axes=(0, None))(Xv, Y)
+    np.testing.assert_allclose(
+        np.asarray(out), np.einsum("vikp,kjp->vijp", Xv, Y), rtol=1e-13, atol=1e-14
+    )
+    Yv = rng.normal(size=(5, 4, 2, 6))
+    out = jax.jit(jax.vmap(_bmm, in_axes=(0, 0)))(Xv, Yv)
+    np.testing.assert_allclose(
+        np.asarray(out), np.einsum("vikp,vkjp->vijp", Xv, Yv), rtol=1e-13, atol=1e-14
+    )
+    # and forward-mode through it: d(XY) = dX Y + X dY
+    _, dZ = jax.jvp(_bmm, (jnp.asarray(X), jnp.asarray(Y)), (jnp.asarray(X), jnp.zeros_like(Y)))
+    np.testing.assert_allclose(np.asarray(dZ), ref, rtol=1e-13, atol=1e-14)
 
 
 def test_care_batched_against_scipy_and_flags_failure():

@@ -148,3 +148,26 @@ def test_auto_linsolve_recovers_designs_the_unpivoted_sweep_fails():
         assert _rel(auto.S[i], X) < 1e-6  # ill-conditioned: SciPy agrees to its own accuracy
     with pytest.raises(ValueError, match="`linsolve` must be 'auto', 'sweep' or 'lapack'"):
         seajax.lqr_batched(A4, B4, Q, R, linsolve="qr", **kw)
+
+
+def test_refine_tol_polishes_designs_above_it():
+    """Designs above `refine_tol` are re-solved with a Newton step; `None` keeps the sweep's."""
+    rng = np.random.default_rng(4)
+    q, r = rng.uniform(1, 3, 12), rng.uniform(60, 100, 12)  # the box's worst-conditioned corner
+    Q = q[:, None, None] * np.eye(5)
+    R = (r * 1e-6)[:, None, None] * np.ones((1, 1))
+    kw = dict(integral_action=C_INT, batch_size=None)
+    plain = seajax.lqr_batched(A4, B4, Q, R, refine_tol=None, **kw)
+    polished = seajax.lqr_batched(A4, B4, Q, R, refine_tol=1e-14, **kw)
+    assert bool(jnp.all(plain.ok)) and bool(jnp.all(polished.ok))
+    res_plain, res_pol = np.asarray(plain.residual), np.asarray(polished.residual)
+    assert res_plain.min() > 1e-14  # so every design was re-solved
+    assert np.all(res_pol <= res_plain) and res_pol.max() < 1e-13
+    Aa, Ba = (np.asarray(x) for x in seajax.augment_integral(A4, B4, C_INT))
+    for i in range(0, 12, 4):
+        X = sl.solve_continuous_are(Aa, Ba, Q[i], R[i])
+        assert _rel(polished.S[i], X) < 1e-12
+    default = seajax.lqr_batched(A4, B4, Q, R, **kw)  # refine_tol = 1e-10
+    assert float(jnp.max(default.residual)) <= 1e-10
+    with pytest.raises(ValueError, match="`refine_tol` must be positive or None"):
+        seajax.lqr_batched(A4, B4, Q, R, refine_tol=0.0, **kw)

@@ -83,6 +83,7 @@ def lqr_batched(
     max_iter: int = 40,
     residual_tol: float = 1e-6,
     linsolve: str = "auto",
+    refine_tol: float | None = 1e-10,
 ) -> LQRBatch:
     r"""Continuous-time LQR for a batch of designs: $K_p = R_p^{-1} B_p^\top S_p$, `u = -K x`.
 
@@ -103,7 +104,10 @@ def lqr_batched(
     the benchmark task (tested); `residual` is reported per design. `linsolve` is
     `care_batched`'s: `"auto"` (default) runs the unpivoted sweep and re-solves the
     designs it failed (badly scaled weights) with `seajax.care` (pivoted LU, a Newton
-    step), `"sweep"` or `"lapack"` force one. Call it under `jax.jit` for repeated use.
+    step), `"sweep"` or `"lapack"` force one. With `"auto"`, converged designs whose
+    relative residual is above `refine_tol` (default 1e-10; `None`: off) are re-solved the
+    same way, so every returned design meets it unless `seajax.care` cannot do better.
+    Call it under `jax.jit` for repeated use.
 
     **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
     """
@@ -150,7 +154,7 @@ def lqr_batched(
         raise ValueError(f"`linsolve` must be 'auto', 'sweep' or 'lapack'; got {linsolve!r}")
     out = _solve(
         *args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol,
-        linsolve=linsolve,
+        linsolve=linsolve, refine_tol=refine_tol,
     )  # fmt: skip
     X, K, ok, res = (o[:n_batch] for o in out[:4])  # drop the padding
     its = out[4]
@@ -159,13 +163,12 @@ def lqr_batched(
 
 
 @eqx.filter_jit
-def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol, linsolve):
+def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol, linsolve, refine_tol):
     def local(A, B, Q, R):
         def one(args):
             a, b, q, r = (jnp.moveaxis(x, 0, -1) for x in args)
-            X, K, st = care_batched(
-                a, b, q, r, max_iter=max_iter, residual_tol=residual_tol, linsolve=linsolve
-            )
+            kw = dict(max_iter=max_iter, residual_tol=residual_tol, refine_tol=refine_tol)
+            X, K, st = care_batched(a, b, q, r, linsolve=linsolve, **kw)
             return (
                 jnp.moveaxis(X, -1, 0), jnp.moveaxis(K, -1, 0), st["converged"], st["residual"],
                 st["iterations"],

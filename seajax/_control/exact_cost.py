@@ -39,6 +39,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 from jaxtyping import Array, Float
 
 __all__ = [
@@ -353,15 +354,57 @@ def exact_cost(
 # At the sizes of LQR tuning (5-10 states, thousands of designs) the time goes into the
 # count and layout of small XLA operations, not the flops. The kernels below keep every
 # matrix as `(rows, cols, batch)`, write products as unrolled sums over the inner index
-# (one fused elementwise loop each, vectorised over the batch), and invert only symmetric
+# (one fused elementwise loop each, vectorised over the batch, fenced so that XLA does not
+# fuse chains of them into recomputing kernels: `_bmm`), and invert only symmetric
 # matrices, by the sweep operator without pivoting (valid for the definite and
 # quasi-definite matrices that occur). No LAPACK call, so no scheduler deadlock hazard.
 # ---------------------------------------------------------------------------------------
 
 
+def _unrolled_product(X, Y):
+    """`(n, k, P) @ (k, m, P)` as `k` broadcast multiply-adds (one fused loop)."""
+    Z = X[:, 0][:, None, :] * Y[0][None, :, :]
+    for k in range(1, X.shape[1]):
+        Z = Z + X[:, k][:, None, :] * Y[k][None, :, :]
+    return Z
+
+
+@custom_vmap
+def _fenced_product(X, Y):
+    # The product inside a `lax.cond` whose branches are the same: the conditional is a
+    # fusion boundary that XLA keeps (a cond of identities, an `optimization_barrier`
+    # or a one-trip loop are all simplified away before fusion), so each product is one
+    # kernel of its own and a chain of them is never fused into a kernel that recomputes
+    # its producers. The predicate only has to be opaque; either branch is right.
+    return jax.lax.cond(jnp.isnan(X[0, 0, 0]), _unrolled_product, _unrolled_product, X, Y)
+
+
+@_fenced_product.def_vmap
+def _fenced_product_vmap(axis_size, in_batched, X, Y):
+    # Under an outer `vmap` a batched predicate would turn the cond into a select of both
+    # branches (fence lost): fold the vmapped axis into the particle axis instead.
+    def fold(M, batched):
+        M = M if batched else jnp.broadcast_to(M, (axis_size,) + M.shape)
+        M = jnp.moveaxis(M, 0, -1)
+        return M.reshape(M.shape[:2] + (-1,))
+
+    Z = _fenced_product(fold(X, in_batched[0]), fold(Y, in_batched[1]))
+    Z = Z.reshape(Z.shape[:2] + (X.shape[-1], axis_size))
+    return jnp.moveaxis(Z, -1, 0), True
+
+
 def _bmm(X, Y):
-    """`(n, k, P) @ (k, m, P) -> (n, m, P)`: one batched `dot_general`."""
-    return jnp.einsum("ikp,kjp->ijp", X, Y)
+    r"""`(n, k, P) @ (k, m, P) -> (n, m, P)`, batched over the trailing particle axis.
+
+    Written as `k` broadcast multiply-adds in one kernel per product (`_fenced_product`).
+    Measured on a 2-core x86 CPU, one core, float64, per product of a batch of 250:
+    5x5 8.7 us against 96 us for the batched `dot_general` of `jnp.einsum`, 8x8 30 us
+    against 46 us; also faster at 10 designs (1.2 us against 4.7 us for 5x5).
+    """
+    P = max(X.shape[2], Y.shape[2])
+    X = jnp.broadcast_to(X, X.shape[:2] + (P,))
+    Y = jnp.broadcast_to(Y, Y.shape[:2] + (P,))
+    return _fenced_product(X, Y)
 
 
 def _bT(X):
@@ -375,26 +418,44 @@ def _beye(n, like):
 def _sweep_inverse(S):
     r"""Inverse and $\log|\det|$ of symmetric `S` `(n, n, P)` by the sweep operator.
 
-    No pivoting: every leading Schur complement must be nonzero, which holds for
-    definite and quasi-definite matrices ($[[P, B^\top], [B, -N]]$, `P`, `N` positive
-    definite, in that order). About $n^3$ flops; the pivots' product is $\det S$.
+    No pivoting: every pivot block of the successive Schur complements must be
+    nonsingular, which holds for definite and quasi-definite matrices
+    ($[[P, B^\top], [B, -N]]$, `P`, `N` positive definite, in that order). About $n^3$
+    flops; the product of the pivot blocks' determinants is $\det S$.
 
-    Each pivot is a rank-one update and two static in-place row/column writes. Written
-    with `jnp.where` on index masks instead, XLA's CPU fusion re-derived every pivot from
-    all earlier ones inside each later kernel: measured 7x slower for a 10-design batch
-    inside the sign iteration (1.36 ms against 0.19 ms per CARE), equal for 500.
+    Pivots are taken two at a time (2x2 blocks; a last 1x1 block when `n` is odd): each
+    is one rank-two update $S \leftarrow S - C D^{-1} C^\top$ and static in-place writes
+    of the block's rows and columns, half the passes over `S` of one pivot at a time
+    (the nine inverses of a 10x10 sign iteration: 4.7 -> 3.5 us per design, 500
+    designs, one core). The result is symmetrised (the rank-two update is symmetric only
+    to rounding). Written with `jnp.where` on index masks instead of the static writes,
+    XLA's CPU fusion re-derived every pivot from all earlier ones inside each later
+    kernel (7x slower for a 10-design batch).
     """
     n = S.shape[0]
     logdet = jnp.zeros(S.shape[2:], S.dtype)
-    for k in range(n):
-        d = S[k, k]
-        col = S[:, k]
-        inv_d = 1.0 / d
-        scaled = (col * inv_d).at[k].set(-inv_d)
-        S = S - col[:, None] * col[None, :] * inv_d
-        S = S.at[k, :].set(scaled).at[:, k].set(scaled)
-        logdet = logdet + jnp.log(jnp.abs(d))
-    return -S, logdet
+    for k in range(0, n, 2):
+        b = min(2, n - k)
+        blk = slice(k, k + b)
+        if b == 1:
+            det = S[k, k]
+            Dinv = (1.0 / det)[None, None]
+        else:
+            a, c, d = S[k, k], S[k, k + 1], S[k + 1, k + 1]
+            det = a * d - c * c
+            idet = 1.0 / det
+            Dinv = jnp.stack([jnp.stack([d * idet, -c * idet]), jnp.stack([-c * idet, a * idet])])
+        C = S[:, blk]  # (n, b, P)
+        CD = C[:, 0:1] * Dinv[0:1]
+        for j in range(1, b):
+            CD = CD + C[:, j : j + 1] * Dinv[j : j + 1]  # C D^-1, (n, b, P)
+        upd = CD[:, 0][:, None] * C[:, 0][None, :]
+        for j in range(1, b):
+            upd = upd + CD[:, j][:, None] * C[:, j][None, :]
+        S = S - upd
+        S = S.at[blk, :].set(_bT(CD)).at[:, blk].set(CD).at[blk, blk].set(-Dinv)
+        logdet = logdet + jnp.log(jnp.abs(det))
+    return -0.5 * (S + _bT(S)), logdet
 
 
 def _bcast(X, n_batch):
@@ -451,6 +512,7 @@ def care_batched(
     rtol: float = 1e-11,
     residual_tol: float = 1e-6,
     linsolve: str = "auto",
+    refine_tol: float | None = 1e-10,
 ):
     r"""Stabilising CARE solutions for a batch, particle axis last.
 
@@ -484,14 +546,23 @@ def care_batched(
     (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time; a batch without
     failures pays one `any`. LAPACK needs the XLA flag that
     `import seajax` sets (see `seajax/_xla.py`).
+
+    `refine_tol` (`"auto"` only; `None` turns it off): converged designs whose relative
+    residual is still above it are re-solved the same way, and the new solution is kept
+    where its residual is lower. The sign iteration's rounding floor lies near it for
+    ill-conditioned designs: over 10,000 designs of the benchmark PSO box the worst
+    residual is 1.3e-10 without refinement (3 designs above 1e-10, 237 above 1e-11),
+    while `seajax.care` with a Newton step reaches about 1e-15.
     """
     if linsolve not in ("sweep", "lapack", "auto"):
         raise ValueError(f"`linsolve` must be 'sweep', 'lapack' or 'auto'; got {linsolve!r}")
     kw = dict(max_iter=max_iter, rtol=rtol, residual_tol=residual_tol)
     if linsolve != "auto":
         return _care_batched(A, B, Q, R, inverse=linsolve, **kw)
+    if refine_tol is not None and not refine_tol > 0:
+        raise ValueError(f"`refine_tol` must be positive or None; got {refine_tol!r}")
     X, K, st = _care_batched(A, B, Q, R, inverse="sweep", **kw)
-    return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol)
+    return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol, refine_tol=refine_tol)
 
 
 REPAIR_BLOCK = 16  # designs re-solved per round by `care_batched(linsolve="auto")`
@@ -502,11 +573,13 @@ def _n_batch(*xs):
     return max([jnp.shape(x)[2] if jnp.ndim(x) == 3 else 1 for x in xs])
 
 
-def _repair(A, B, Q, R, X, K, st, *, residual_tol):
+def _repair(A, B, Q, R, X, K, st, *, residual_tol, refine_tol=None):
     """Re-solve the failed designs of a batch with `seajax.care` (pivoted LU + Newton step).
 
-    Rounds of `REPAIR_BLOCK` failed designs (gathered, solved under `vmap`, scattered
-    back) until none is left untried: a batch without failures costs one `any`.
+    Also the converged designs whose residual exceeds `refine_tol` (when not `None`);
+    a new solution replaces the old one only where its residual is lower. Rounds of
+    `REPAIR_BLOCK` designs (gathered, solved under `vmap`, scattered back) until none is
+    left untried: a batch without such designs costs one `any`.
     """
     from .riccati import care  # the general solver (implicit gradients, Newton polish)
 
@@ -523,10 +596,11 @@ def _repair(A, B, Q, R, X, K, st, *, residual_tol):
 
     def body(c):
         X, K, ok, res, todo = c
-        idx = jnp.argsort(~todo, stable=True)[:blk]  # failed, untried designs first
+        idx = jnp.argsort(~todo, stable=True)[:blk]  # designs to (re-)solve first
         take = lambda M: jnp.take(M, idx, axis=-1)  # noqa: E731
         sol = solve(take(A), take(B), take(Q), take(R))
-        good = todo[idx] & sol.ok & (sol.residual < residual_tol)
+        old = jnp.where(ok[idx], res[idx], jnp.inf)
+        good = todo[idx] & sol.ok & (sol.residual < residual_tol) & (sol.residual < old)
         put = lambda M, new: M.at[..., idx].set(jnp.where(good, new, take(M)))  # noqa: E731
         X = put(X, jnp.moveaxis(sol.X, 0, -1))
         K = put(K, jnp.moveaxis(sol.K, 0, -1))
@@ -535,7 +609,8 @@ def _repair(A, B, Q, R, X, K, st, *, residual_tol):
         return X, K, ok, res, todo.at[idx].set(False)
 
     ok, res = st["converged"], st["residual"]
-    X, K, ok, res, _ = jax.lax.while_loop(cond, body, (X, K, ok, res, ~ok))
+    todo = ~ok if refine_tol is None else ~ok | (res > refine_tol)
+    X, K, ok, res, _ = jax.lax.while_loop(cond, body, (X, K, ok, res, todo))
     return X, K, dict(converged=ok, residual=res, iterations=st["iterations"])
 
 

@@ -180,7 +180,8 @@ class LQRTask(eqx.Module):
             # about 9 % of log-diagonal designs fail the unpivoted sweep, so a small swarm
             # would pay the repair in most iterations: LAPACK's pivoted LU is faster here
             linsolve = "lapack"
-        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=linsolve)
+        # no residual refinement: the fitness needs the gain only to what the sweep gives
+        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=linsolve, refine_tol=None)
         J = exact_cost_batched(
             self.A, self.B_u, self.B_w, K, self.signal, dt=self.dt, n_samples=self.n_samples,
             C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),

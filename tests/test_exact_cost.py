@@ -10,7 +10,7 @@ import scipy.signal as ss
 from _oracles import pso_task_reference
 
 import seajax
-from seajax._control.exact_cost import _bmm, _expm_foh_batched, _sweep_inverse
+from seajax._control.exact_cost import FENCED_FROM, _bmm, _expm_foh_batched, _sweep_inverse
 
 DT = 1e-3
 
@@ -157,22 +157,23 @@ def test_sweep_inverse_even_and_odd_sizes(n):
     np.testing.assert_allclose(np.asarray(logdet), np.linalg.slogdet(S)[1], rtol=1e-12, atol=1e-13)
 
 
-def test_batched_product_matches_einsum_under_jit_and_vmap():
-    """`_bmm` (fenced broadcast multiply-adds) is the matrix product, also under an outer vmap."""
+@pytest.mark.parametrize("P", [6, FENCED_FROM])
+def test_batched_product_matches_einsum_under_jit_and_vmap(P):
+    """`_bmm` (einsum, or fenced multiply-adds for large batches) under jit, vmap and jvp."""
     rng = np.random.default_rng(2)
-    X, Y = rng.normal(size=(3, 4, 6)), rng.normal(size=(4, 2, 6))
+    X, Y = rng.normal(size=(3, 4, P)), rng.normal(size=(4, 2, P))
     ref = np.einsum("ikp,kjp->ijp", X, Y)
     np.testing.assert_allclose(np.asarray(jax.jit(_bmm)(X, Y)), ref, rtol=1e-13, atol=1e-14)
     Y1 = np.broadcast_to(Y[:, :, :1], Y.shape)  # an operand with one design broadcasts
     np.testing.assert_allclose(
         np.asarray(_bmm(X, Y[:, :, :1])), np.einsum("ikp,kjp->ijp", X, Y1), rtol=1e-13, atol=1e-14
     )
-    Xv = rng.normal(size=(5, 3, 4, 6))  # outer batch of 5 over X only, then over both
+    Xv = rng.normal(size=(5, 3, 4, P))  # outer batch of 5 over X only, then over both
     out = jax.vmap(_bmm, in_axes=(0, None))(Xv, Y)
     np.testing.assert_allclose(
         np.asarray(out), np.einsum("vikp,kjp->vijp", Xv, Y), rtol=1e-13, atol=1e-14
     )
-    Yv = rng.normal(size=(5, 4, 2, 6))
+    Yv = rng.normal(size=(5, 4, 2, P))
     out = jax.jit(jax.vmap(_bmm, in_axes=(0, 0)))(Xv, Yv)
     np.testing.assert_allclose(
         np.asarray(out), np.einsum("vikp,vkjp->vijp", Xv, Yv), rtol=1e-13, atol=1e-14

@@ -396,15 +396,24 @@ def _fenced_product_vmap(axis_size, in_batched, X, Y):
 def _bmm(X, Y):
     r"""`(n, k, P) @ (k, m, P) -> (n, m, P)`, batched over the trailing particle axis.
 
-    Written as `k` broadcast multiply-adds in one kernel per product (`_fenced_product`).
-    Measured on a 2-core x86 CPU, one core, float64, per product of a batch of 250:
-    5x5 8.7 us against 96 us for the batched `dot_general` of `jnp.einsum`, 8x8 30 us
-    against 46 us; also faster at 10 designs (1.2 us against 4.7 us for 5x5).
+    From `FENCED_FROM` designs on, written as `k` broadcast multiply-adds in one kernel
+    per product (`_fenced_product`). Measured on a 2-core x86 CPU, one core, float64,
+    per product of a batch of 250: 5x5 8.7 us against 96 us for the batched
+    `dot_general` of `jnp.einsum`, 8x8 30 us against 46 us. Smaller batches use `einsum`.
     """
     P = max(X.shape[2], Y.shape[2])
+    if P < FENCED_FROM:
+        return jnp.einsum("ikp,kjp->ijp", X, Y)
     X = jnp.broadcast_to(X, X.shape[:2] + (P,))
     Y = jnp.broadcast_to(Y, Y.shape[:2] + (P,))
     return _fenced_product(X, Y)
+
+
+FENCED_FROM = 64
+"""Batch size from which `_bmm` uses fenced products. Below it `einsum`, which compiles
+faster: the PSO task's fitness for 10 particles compiled in 6.4 s against 8.2 s fenced
+and ran about as fast (0.52 ms against 0.48 ms per call), and a 10-particle PSO's cold
+start is one of the benchmark goals."""
 
 
 def _bT(X):
@@ -537,14 +546,16 @@ def care_batched(
     hence the default `residual_tol = 1e-6`.
 
     `linsolve`: `"sweep"` (plain `jnp`, no LAPACK; the fastest at every batch size on a
-    CPU: for the benchmark plant 0.19 ms against 0.43 ms per CARE of a 10-design batch,
-    14 us against 39 us per design in batches of 500), `"lapack"` (`S^{-1}` from one
+    CPU: for the benchmark plant 0.21 ms against 0.54 ms per CARE of a 10-design batch,
+    9 us against 42 us per design in batches of 500), `"lapack"` (`S^{-1}` from one
     batched partially pivoted LU; more robust: with weights spanning eight decades,
-    99.9 % of designs converge against 92 % for the unpivoted sweep, measured on 2,000
+    99.95 % of designs converge against 92.7 % for the unpivoted sweep, measured on 2,000
     random log-diagonal designs of the benchmark plant), or `"auto"` (the default): the
     sweep, then the designs it failed (badly scaled weights) re-solved by `seajax.care`
-    (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time; a batch without
-    failures pays one `any`. LAPACK needs the XLA flag that
+    (pivoted LU, one Newton-Kleinman step), `REPAIR_BLOCK` at a time (2,000 of the
+    2,000); a batch without failures pays one `any` (and, present in the compiled code,
+    the repair's LAPACK calls cost about 0.08 ms per call even when they do not run:
+    0.33 ms against 0.25 ms for the sweep alone, 10 designs). LAPACK needs the XLA flag that
     `import seajax` sets (see `seajax/_xla.py`).
 
     `refine_tol` (`"auto"` only; `None` turns it off): converged designs whose relative
@@ -584,7 +595,6 @@ def _repair(A, B, Q, R, X, K, st, *, residual_tol, refine_tol=None):
     from .riccati import care  # the general solver (implicit gradients, Newton polish)
 
     n_batch = st["converged"].shape[0]
-    A, B, Q, R = (_bcast(x, n_batch) for x in (A, B, Q, R))
     blk = min(REPAIR_BLOCK, n_batch)
     solve = jax.vmap(
         lambda a, b, q, r: care(a, b, q, r, newton_steps=1, residual_tol=residual_tol, throw=False),
@@ -598,7 +608,7 @@ def _repair(A, B, Q, R, X, K, st, *, residual_tol, refine_tol=None):
         X, K, ok, res, todo = c
         idx = jnp.argsort(~todo, stable=True)[:blk]  # designs to (re-)solve first
         take = lambda M: jnp.take(M, idx, axis=-1)  # noqa: E731
-        sol = solve(take(A), take(B), take(Q), take(R))
+        sol = solve(*(take(_bcast(M, n_batch)) for M in (A, B, Q, R)))
         old = jnp.where(ok[idx], res[idx], jnp.inf)
         good = todo[idx] & sol.ok & (sol.residual < residual_tol) & (sol.residual < old)
         put = lambda M, new: M.at[..., idx].set(jnp.where(good, new, take(M)))  # noqa: E731

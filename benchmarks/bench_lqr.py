@@ -148,15 +148,18 @@ def test_lqr_batched(benchmark, n, peer_per_design):
     benchmark.pedantic(lambda: jax.block_until_ready(f(Q, R)), rounds=5, iterations=1)
     t_seajax = benchmark.stats.stats.min
     t_control = peer_per_design["control"] * n
-    notes = ""
+    notes = (
+        f"max relative CARE residual {float(jnp.max(res.residual)):.1e}, S within {rel:.1e} "
+        "of SciPy"
+    )
     if n >= 10_000:
         out = subprocess.run(
             [sys.executable, "-c", TWO_DEVICES % (n, n, bs)],
             capture_output=True, text=True, timeout=600, check=True,
         )  # fmt: skip
         t_two = float([ln for ln in out.stdout.splitlines() if ln.startswith("TWO")][0].split()[1])
-        notes = (
-            f"two host devices (shard_map, subprocess): {t_two * 1e3:.0f} ms, "
+        notes += (
+            f"; two host devices (shard_map, subprocess): {t_two * 1e3:.0f} ms, "
             f"{t_control / t_two:.0f}x"
         )
     benchmark.extra_info.update(

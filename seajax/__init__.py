@@ -107,6 +107,7 @@ from ._tune.pso import pso_tell as pso_tell
 from ._tune.refine import RefineResult as RefineResult
 from ._tune.refine import refine as refine
 from ._tune.refine import refine_lqr as refine_lqr
+from ._tune.refine import refine_resumable as refine_resumable
 from ._tune.sweep import batched_fitness as batched_fitness
 from ._tune.sweep import device_mesh as device_mesh
 from ._tune.sweep import evaluate_points as evaluate_points

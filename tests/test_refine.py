@@ -96,3 +96,35 @@ def test_errors(task):
         seajax.refine_lqr(task, jnp.ones(2), cost="scan")
     with pytest.raises(ValueError, match=r"`p0` must have shape \(2,\)"):
         seajax.refine_lqr(task, jnp.ones(3))
+
+
+@pytest.mark.parametrize("opt", [None, optax.lbfgs()], ids=["adam", "lbfgs"])
+def test_refine_resumable_interrupted_and_resumed_equals_one_run(opt, tmp_path):
+    """Chunks + checkpoint + resume give `refine`'s result bit for bit; progress is reported."""
+    kw = dict(optimizer=opt, max_steps=120, tol=1e-14, gtol=1e-9, patience=20)
+    whole = seajax.refine(quad, jnp.zeros(2), **kw)
+    ck = tmp_path / "refine.npz"
+    seen = []
+    part = seajax.refine_resumable(
+        quad, jnp.zeros(2), chunk=10, checkpoint=ck, stop_after=37,
+        progress=lambda done, best: seen.append((done, best)), **kw,
+    )  # fmt: skip
+    assert int(part.n_steps) == 37 and ck.exists()
+    assert [d for d, _ in seen] == [10, 20, 30, 37]
+    resumed = seajax.refine_resumable(quad, jnp.zeros(2), chunk=10, checkpoint=ck, **kw)
+    for name in ("x", "cost", "history", "n_steps", "n_evaluations", "cost0", "converged"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(resumed, name)), np.asarray(getattr(whole, name)), err_msg=name
+        )
+    with pytest.raises(ValueError, match="`chunk` must be a positive int"):
+        seajax.refine_resumable(quad, jnp.zeros(2), chunk=0)
+
+
+def test_refine_lqr_with_checkpoint_equals_plain(task, tmp_path):
+    p0 = jnp.array([3.0, 10.0])
+    kw = dict(max_steps=6, tol=0.0)
+    p, r = seajax.refine_lqr(task, p0, **kw)
+    ck = tmp_path / "lqr.npz"
+    p_part, r_part = seajax.refine_lqr(task, p0, checkpoint=ck, chunk=2, **kw)
+    np.testing.assert_array_equal(np.asarray(p_part), np.asarray(p))
+    np.testing.assert_array_equal(np.asarray(r_part.history), np.asarray(r.history))

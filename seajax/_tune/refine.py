@@ -13,6 +13,7 @@ cost changes by less than `tol` (relative) for `patience` steps, the gradient is
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 import equinox as eqx
@@ -24,7 +25,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from .task import LQRTask
 
-__all__ = ["RefineResult", "refine", "refine_lqr"]
+__all__ = ["RefineResult", "refine", "refine_resumable", "refine_lqr"]
 
 
 class RefineResult(eqx.Module):
@@ -53,13 +54,24 @@ def _is_lbfgs(opt) -> bool:
 
 
 @eqx.filter_jit
-def _refine_loop(fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper):
+def _refine_loop(
+    fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper, carry=None, limit=None
+):
+    """The optimizer loop from `x0` (or from `carry`, a loop state), up to step `limit`.
+
+    Returns the loop state `(i, x, f, g, opt_state, best_x, best_f, stall, n_evaluations,
+    history, bad, cost0)`; `_refine_result` turns it into a `RefineResult`.
+    """
     vg = jax.value_and_grad(fn)
     extra = _is_lbfgs(optimizer)
-    f0, g0 = vg(x0)
-    state0 = optimizer.init(x0)
-    hist0 = jnp.full((max_steps,), jnp.nan, f0.dtype)
     i32 = jnp.int32
+    if carry is None:
+        f0, g0 = vg(x0)
+        carry = (
+            jnp.zeros((), i32), x0, f0, g0, optimizer.init(x0), x0, f0, jnp.zeros((), i32),
+            jnp.ones((), i32), jnp.full((max_steps,), jnp.nan, f0.dtype), ~jnp.isfinite(f0), f0,
+        )  # fmt: skip
+    limit = max_steps if limit is None else limit
 
     def ls_count(state):
         try:
@@ -68,12 +80,12 @@ def _refine_loop(fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper
             return jnp.zeros((), i32)
 
     def cond(c):
-        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad = c
+        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = c
         gn = jnp.sqrt(jnp.sum(g**2))
-        return (i < max_steps) & (stall < patience) & (gn > gtol) & ~bad
+        return (i < limit) & (stall < patience) & (gn > gtol) & ~bad
 
     def body(c):
-        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad = c
+        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = c
         if extra:
             upd, st = optimizer.update(g, st, x, value=f, grad=g, value_fn=fn)
             nev_ls = ls_count(st)
@@ -91,16 +103,19 @@ def _refine_loop(fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper
         return (
             i + 1, x_new, f_new, g_new, st,
             jnp.where(better, x_new, best_x), jnp.where(better, f_new, best_f),
-            stall, nev + 1 + nev_ls, hist.at[i].set(f_new), bad_new,
+            stall, nev + 1 + nev_ls, hist.at[i].set(f_new), bad_new, f0,
         )  # fmt: skip
 
-    c0 = (
-        jnp.zeros((), i32), x0, f0, g0, state0, x0, f0, jnp.zeros((), i32),
-        jnp.ones((), i32), hist0, ~jnp.isfinite(f0),
-    )  # fmt: skip
-    i, x, f, g, st, best_x, best_f, stall, nev, hist, bad = jax.lax.while_loop(cond, body, c0)
-    gn = jnp.sqrt(jnp.sum(g**2))
-    converged = ((stall >= patience) | (gn <= gtol)) & ~bad
+    return jax.lax.while_loop(cond, body, carry)
+
+
+def _finished(carry, gtol, patience) -> Array:
+    i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = carry
+    return ((stall >= patience) | (jnp.sqrt(jnp.sum(g**2)) <= gtol)) & ~bad
+
+
+def _refine_result(carry, x0, gtol, patience) -> RefineResult:
+    i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = carry
     return RefineResult(
         x=best_x,
         cost=best_f,
@@ -109,9 +124,25 @@ def _refine_loop(fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper
         n_evaluations=nev,
         x0=x0,
         cost0=f0,
-        converged=converged,
+        converged=_finished(carry, gtol, patience),
         failed=bad,
     )
+
+
+def _check_refine_args(x0, max_steps, patience, lower, upper):
+    x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
+    if x0.ndim != 1:
+        raise ValueError(f"`x0` must be a 1-D array; got shape {x0.shape}")
+    if not isinstance(max_steps, int | np.integer) or max_steps < 1:
+        raise ValueError(f"`max_steps` must be a positive int; got {max_steps!r}")
+    if not isinstance(patience, int | np.integer) or patience < 1:
+        raise ValueError(f"`patience` must be a positive int; got {patience!r}")
+    if (lower is None) != (upper is None):
+        raise ValueError("`lower` and `upper` must be given together; got only one of them")
+    if lower is not None:
+        lower = jnp.asarray(lower, x0.dtype)
+        upper = jnp.asarray(upper, x0.dtype)
+    return x0, lower, upper
 
 
 def refine(
@@ -142,22 +173,68 @@ def refine(
     **Returns:** a `RefineResult` (best point, its cost, the cost history, step and
     evaluation counts).
     """
-    x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
-    if x0.ndim != 1:
-        raise ValueError(f"`x0` must be a 1-D array; got shape {x0.shape}")
-    if not isinstance(max_steps, int | np.integer) or max_steps < 1:
-        raise ValueError(f"`max_steps` must be a positive int; got {max_steps!r}")
-    if not isinstance(patience, int | np.integer) or patience < 1:
-        raise ValueError(f"`patience` must be a positive int; got {patience!r}")
-    if (lower is None) != (upper is None):
-        raise ValueError("`lower` and `upper` must be given together; got only one of them")
-    if lower is not None:
-        lower = jnp.asarray(lower, x0.dtype)
-        upper = jnp.asarray(upper, x0.dtype)
+    x0, lower, upper = _check_refine_args(x0, max_steps, patience, lower, upper)
     optimizer = optax.adam(0.05) if optimizer is None else optimizer
-    return _refine_loop(
+    carry = _refine_loop(
         cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience), lower, upper
     )
+    return _refine_result(carry, x0, float(gtol), int(patience))
+
+
+def refine_resumable(
+    cost: Callable[[Array], Array],
+    x0: Float[Array, " n"],
+    *,
+    optimizer: optax.GradientTransformation | None = None,
+    max_steps: int = 200,
+    tol: float = 1e-9,
+    gtol: float = 0.0,
+    patience: int = 5,
+    lower: Float[Array, " n"] | None = None,
+    upper: Float[Array, " n"] | None = None,
+    chunk: int = 50,
+    checkpoint: str | os.PathLike | None = None,
+    progress: bool | Callable[[int, float], None] = False,
+    stop_after: int | None = None,
+) -> RefineResult:
+    """`refine` in compiled chunks of `chunk` steps, with progress and checkpoint/resume.
+
+    The loop state (point, gradient, optimizer state, best point, stall count, history)
+    is saved to `checkpoint` after every chunk (`save_checkpoint`: atomic, no pickle); if
+    the file exists when called, the run resumes from it. A resumed run gives the same
+    result as `refine` with the same arguments, bit for bit (tested).
+
+    **Arguments:** as `refine`, plus `chunk`, `checkpoint` (a path or `None`), `progress`
+    (`True` for a `ProgressBar` on stderr, or a callable `(steps_done, best_cost)`),
+    `stop_after` (stop, checkpointed, after this many steps in total: an interruption,
+    or a run split over sessions).
+
+    **Returns:** a `RefineResult`; after `stop_after`, the partial run.
+    """
+    from .checkpoint import ProgressBar, load_checkpoint, save_checkpoint
+
+    x0, lower, upper = _check_refine_args(x0, max_steps, patience, lower, upper)
+    if not isinstance(chunk, int | np.integer) or chunk < 1:
+        raise ValueError(f"`chunk` must be a positive int; got {chunk!r}")
+    optimizer = optax.adam(0.05) if optimizer is None else optimizer
+    args = (cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience))
+    carry = _refine_loop(*args, lower, upper, limit=jnp.zeros((), jnp.int32))  # the start
+    if checkpoint is not None and os.path.exists(checkpoint):
+        carry = load_checkpoint(checkpoint, carry)
+    report = ProgressBar(max_steps, label="refine") if progress is True else (progress or None)
+    limit = max_steps if stop_after is None else min(max_steps, int(stop_after))
+    done = int(carry[0])
+    while done < limit and not bool(carry[10]) and not bool(_finished(carry, gtol, patience)):
+        target = min(done + chunk, limit)
+        carry = _refine_loop(*args, lower, upper, carry=carry, limit=jnp.asarray(target, jnp.int32))
+        done = int(carry[0])
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, carry)
+        if report is not None:
+            report(done, float(carry[6]))
+        if done < target:  # a tolerance (or a failure) stopped it
+            break
+    return _refine_result(carry, x0, float(gtol), int(patience))
 
 
 class _LogCost(eqx.Module):
@@ -185,6 +262,9 @@ def refine_lqr(
     tol: float = 1e-9,
     gtol: float = 0.0,
     patience: int = 5,
+    checkpoint: str | os.PathLike | None = None,
+    progress: bool | Callable[[int, float], None] = False,
+    chunk: int = 50,
 ) -> tuple[Float[Array, " n_dims"], RefineResult]:
     r"""Refine the LQR weights of `task` from the particle `p0` (e.g. the PSO's best).
 
@@ -192,7 +272,9 @@ def refine_lqr(
     $x = \log_{10}(q, r_w)$, for `"log_diag"` the particle already is. `cost="exact"`
     differentiates `task.fitness` (CARE implicit gradient + the exact Stein-sum cost);
     `cost="diffrax"` the diffrax closed loop (`task.cost_closed_loop`), slower, the
-    general path. Unbounded: refinement may leave the PSO box.
+    general path. Unbounded: refinement may leave the PSO box. With a `checkpoint` path
+    or `progress`, the run goes through `refine_resumable` (chunks of `chunk` steps,
+    resumed from the checkpoint if it exists), with the same result.
 
     **Returns:** `(p, result)`: the refined particle (in `task`'s parametrisation) and
     the `RefineResult` (in log-space).
@@ -204,8 +286,10 @@ def refine_lqr(
         raise ValueError(f"`p0` must have shape ({task.n_dims},); got {p0.shape}")
     x0 = jnp.log10(p0) if task.parametrisation == "paper" else p0
     fn = _LogCost(task=task, path=cost)
-    res = refine(
-        fn, x0, optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol, patience=patience
-    )
+    kw = dict(optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol, patience=patience)
+    if checkpoint is None and not progress:
+        res = refine(fn, x0, **kw)
+    else:
+        res = refine_resumable(fn, x0, checkpoint=checkpoint, progress=progress, chunk=chunk, **kw)
     p = 10.0**res.x if task.parametrisation == "paper" else res.x
     return p, res

@@ -103,15 +103,18 @@ def test_refine_resumable_interrupted_and_resumed_equals_one_run(opt, tmp_path):
     """Chunks + checkpoint + resume give `refine`'s result bit for bit; progress is reported."""
     kw = dict(optimizer=opt, max_steps=120, tol=1e-14, gtol=1e-9, patience=20)
     whole = seajax.refine(quad, jnp.zeros(2), **kw)
+    n = int(whole.n_steps)  # 120 for Adam; L-BFGS meets gtol in a few steps
+    assert n >= 6
+    stop, chunk = n // 2, max(1, n // 6)
     ck = tmp_path / "refine.npz"
     seen = []
     part = seajax.refine_resumable(
-        quad, jnp.zeros(2), chunk=10, checkpoint=ck, stop_after=37,
+        quad, jnp.zeros(2), chunk=chunk, checkpoint=ck, stop_after=stop,
         progress=lambda done, best: seen.append((done, best)), **kw,
     )  # fmt: skip
-    assert int(part.n_steps) == 37 and ck.exists()
-    assert [d for d, _ in seen] == [10, 20, 30, 37]
-    resumed = seajax.refine_resumable(quad, jnp.zeros(2), chunk=10, checkpoint=ck, **kw)
+    assert int(part.n_steps) == stop and ck.exists()
+    assert [d for d, _ in seen] == [*range(chunk, stop, chunk), stop]
+    resumed = seajax.refine_resumable(quad, jnp.zeros(2), chunk=chunk, checkpoint=ck, **kw)
     for name in ("x", "cost", "history", "n_steps", "n_evaluations", "cost0", "converged"):
         np.testing.assert_array_equal(
             np.asarray(getattr(resumed, name)), np.asarray(getattr(whole, name)), err_msg=name

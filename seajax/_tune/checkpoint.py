@@ -3,7 +3,9 @@ r"""Long runs: progress reporting, checkpoints and resume, losing no finished wo
 A long swarm run is cut into compiled chunks (`pso_run` of `chunk` iterations each);
 between chunks the progress is reported and the state written to disk. Running the
 chunks gives the same numbers, bit for bit, as one uninterrupted `pso` call with the same
-key, so a resumed run equals a run that never stopped.
+key, so a resumed run equals a run that never stopped. Gradient refinement does the same
+(`seajax.refine_resumable`, `refine_lqr(checkpoint=...)`: the optimizer's loop state,
+optax state included).
 
 Checkpoints are `.npz` files of the state's array leaves (no pickle): `save_checkpoint`
 writes to a temporary file in the same folder and `os.replace`s it over the target, so a

@@ -567,11 +567,11 @@ def care_batched(
     """
     if linsolve not in ("sweep", "lapack", "auto"):
         raise ValueError(f"`linsolve` must be 'sweep', 'lapack' or 'auto'; got {linsolve!r}")
+    if refine_tol is not None and not refine_tol > 0:
+        raise ValueError(f"`refine_tol` must be positive or None; got {refine_tol!r}")
     kw = dict(max_iter=max_iter, rtol=rtol, residual_tol=residual_tol)
     if linsolve != "auto":
         return _care_batched(A, B, Q, R, inverse=linsolve, **kw)
-    if refine_tol is not None and not refine_tol > 0:
-        raise ValueError(f"`refine_tol` must be positive or None; got {refine_tol!r}")
     X, K, st = _care_batched(A, B, Q, R, inverse="sweep", **kw)
     return _repair(A, B, Q, R, X, K, st, residual_tol=residual_tol, refine_tol=refine_tol)
 

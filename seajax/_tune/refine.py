@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -53,24 +54,50 @@ def _is_lbfgs(opt) -> bool:
     return isinstance(opt, optax.GradientTransformationExtraArgs)
 
 
+class _RefineState(NamedTuple):
+    """The optimizer loop's state (also what a refinement checkpoint holds)."""
+
+    i: Array  # steps taken
+    x: Array
+    f: Array
+    g: Array
+    opt_state: Any
+    best_x: Array
+    best_f: Array
+    stall: Array  # consecutive steps with a relative change below `tol`
+    n_evaluations: Array
+    history: Array
+    bad: Array  # a non-finite cost or gradient stopped it
+    cost0: Array
+
+
+def _start(fn, x0, optimizer, max_steps) -> _RefineState:
+    f0, g0 = jax.value_and_grad(fn)(x0)
+    i32 = jnp.int32
+    return _RefineState(
+        i=jnp.zeros((), i32), x=x0, f=f0, g=g0, opt_state=optimizer.init(x0), best_x=x0,
+        best_f=f0, stall=jnp.zeros((), i32), n_evaluations=jnp.ones((), i32),
+        history=jnp.full((max_steps,), jnp.nan, f0.dtype), bad=~jnp.isfinite(f0), cost0=f0,
+    )  # fmt: skip
+
+
+_refine_start = eqx.filter_jit(_start)
+
+
+def _stopped(c: _RefineState, gtol, patience) -> Array:
+    """A tolerance or a failure stopped the loop (the step limit aside)."""
+    return (c.stall >= patience) | (jnp.sqrt(jnp.sum(c.g**2)) <= gtol) | c.bad
+
+
 @eqx.filter_jit
 def _refine_loop(
     fn, x0, optimizer, max_steps, tol, gtol, patience, lower, upper, carry=None, limit=None
-):
-    """The optimizer loop from `x0` (or from `carry`, a loop state), up to step `limit`.
-
-    Returns the loop state `(i, x, f, g, opt_state, best_x, best_f, stall, n_evaluations,
-    history, bad, cost0)`; `_refine_result` turns it into a `RefineResult`.
-    """
+) -> _RefineState:
+    """The optimizer loop from `x0` (or from `carry`), until step `limit` or a stop."""
     vg = jax.value_and_grad(fn)
     extra = _is_lbfgs(optimizer)
     i32 = jnp.int32
-    if carry is None:
-        f0, g0 = vg(x0)
-        carry = (
-            jnp.zeros((), i32), x0, f0, g0, optimizer.init(x0), x0, f0, jnp.zeros((), i32),
-            jnp.ones((), i32), jnp.full((max_steps,), jnp.nan, f0.dtype), ~jnp.isfinite(f0), f0,
-        )  # fmt: skip
+    carry = _start(fn, x0, optimizer, max_steps) if carry is None else carry
     limit = max_steps if limit is None else limit
 
     def ls_count(state):
@@ -80,52 +107,43 @@ def _refine_loop(
             return jnp.zeros((), i32)
 
     def cond(c):
-        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = c
-        gn = jnp.sqrt(jnp.sum(g**2))
-        return (i < limit) & (stall < patience) & (gn > gtol) & ~bad
+        return (c.i < limit) & ~_stopped(c, gtol, patience)
 
     def body(c):
-        i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = c
         if extra:
-            upd, st = optimizer.update(g, st, x, value=f, grad=g, value_fn=fn)
+            upd, st = optimizer.update(c.g, c.opt_state, c.x, value=c.f, grad=c.g, value_fn=fn)
             nev_ls = ls_count(st)
         else:
-            upd, st = optimizer.update(g, st, x)
+            upd, st = optimizer.update(c.g, c.opt_state, c.x)
             nev_ls = jnp.zeros((), i32)
-        x_new = optax.apply_updates(x, upd)
+        x_new = optax.apply_updates(c.x, upd)
         if lower is not None:
             x_new = jnp.clip(x_new, lower, upper)
         f_new, g_new = vg(x_new)
         bad_new = ~(jnp.isfinite(f_new) & jnp.all(jnp.isfinite(g_new)))
-        better = (f_new < best_f) & ~bad_new
-        flat = jnp.abs(f_new - f) <= tol * jnp.abs(f_new)
-        stall = jnp.where(flat, stall + 1, 0)
-        return (
-            i + 1, x_new, f_new, g_new, st,
-            jnp.where(better, x_new, best_x), jnp.where(better, f_new, best_f),
-            stall, nev + 1 + nev_ls, hist.at[i].set(f_new), bad_new, f0,
+        better = (f_new < c.best_f) & ~bad_new
+        flat = jnp.abs(f_new - c.f) <= tol * jnp.abs(f_new)
+        return c._replace(
+            i=c.i + 1, x=x_new, f=f_new, g=g_new, opt_state=st,
+            best_x=jnp.where(better, x_new, c.best_x), best_f=jnp.where(better, f_new, c.best_f),
+            stall=jnp.where(flat, c.stall + 1, 0), n_evaluations=c.n_evaluations + 1 + nev_ls,
+            history=c.history.at[c.i].set(f_new), bad=bad_new,
         )  # fmt: skip
 
     return jax.lax.while_loop(cond, body, carry)
 
 
-def _finished(carry, gtol, patience) -> Array:
-    i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = carry
-    return ((stall >= patience) | (jnp.sqrt(jnp.sum(g**2)) <= gtol)) & ~bad
-
-
-def _refine_result(carry, x0, gtol, patience) -> RefineResult:
-    i, x, f, g, st, best_x, best_f, stall, nev, hist, bad, f0 = carry
+def _refine_result(c: _RefineState, x0, gtol, patience) -> RefineResult:
     return RefineResult(
-        x=best_x,
-        cost=best_f,
-        history=hist,
-        n_steps=i,
-        n_evaluations=nev,
+        x=c.best_x,
+        cost=c.best_f,
+        history=c.history,
+        n_steps=c.i,
+        n_evaluations=c.n_evaluations,
         x0=x0,
-        cost0=f0,
-        converged=_finished(carry, gtol, patience),
-        failed=bad,
+        cost0=c.cost0,
+        converged=_stopped(c, gtol, patience) & ~c.bad,
+        failed=c.bad,
     )
 
 
@@ -218,22 +236,18 @@ def refine_resumable(
         raise ValueError(f"`chunk` must be a positive int; got {chunk!r}")
     optimizer = optax.adam(0.05) if optimizer is None else optimizer
     args = (cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience))
-    carry = _refine_loop(*args, lower, upper, limit=jnp.zeros((), jnp.int32))  # the start
+    carry = _refine_start(cost, x0, optimizer, int(max_steps))  # also the checkpoint template
     if checkpoint is not None and os.path.exists(checkpoint):
         carry = load_checkpoint(checkpoint, carry)
     report = ProgressBar(max_steps, label="refine") if progress is True else (progress or None)
     limit = max_steps if stop_after is None else min(max_steps, int(stop_after))
-    done = int(carry[0])
-    while done < limit and not bool(carry[10]) and not bool(_finished(carry, gtol, patience)):
-        target = min(done + chunk, limit)
-        carry = _refine_loop(*args, lower, upper, carry=carry, limit=jnp.asarray(target, jnp.int32))
-        done = int(carry[0])
+    while int(carry.i) < limit and not bool(_stopped(carry, gtol, patience)):
+        target = jnp.asarray(min(int(carry.i) + chunk, limit), jnp.int32)
+        carry = _refine_loop(*args, lower, upper, carry=carry, limit=target)
         if checkpoint is not None:
             save_checkpoint(checkpoint, carry)
         if report is not None:
-            report(done, float(carry[6]))
-        if done < target:  # a tolerance (or a failure) stopped it
-            break
+            report(int(carry.i), float(carry.best_f))
     return _refine_result(carry, x0, float(gtol), int(patience))
 
 

@@ -12,13 +12,24 @@ partial is left behind.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
 
+from ._io import OutputPathError, atomic_write_text, check_output_dir, check_output_file
+
+MAX_SIMULATE_S = 3600.0
+"""Longest `seajax simulate --duration` (s): an hour of a rehabilitation session; longer
+runs belong in the library, where the solver's `max_steps` can be set."""
+
 
 class UsageError(ValueError):
     """Bad command-line input; exit status 2."""
+
+
+class SimulationError(RuntimeError):
+    """A simulation that did not complete; exit status 1."""
 
 
 def _setup_jax():
@@ -36,23 +47,11 @@ def _load_cfg(path):
     return load_config(path) if path else default_config()
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def cmd_reproduce(args) -> int:
     from ._report.pipeline import reproduce
 
+    out = check_output_dir(args.out, what="--out")
     cfg = _load_cfg(args.config)
-    out = Path(args.out)
     ctx = reproduce(cfg, out, quick=args.quick or None, progress=lambda s: print(s, flush=True))
     print(f"wrote {out / 'report.md'} ({len(ctx.sections)} sections, "
           f"{len(ctx.figures)} figures) in {sum(ctx.timings.values()):.1f} s")
@@ -76,11 +75,22 @@ def cmd_simulate(args) -> int:
 
     from ._report.pipeline import params_from_config
 
+    if args.out:
+        check_output_file(args.out, what="--out")
     p = params_from_config(_load_cfg(args.config))
-    if args.duration <= 0:
-        raise UsageError(f"--duration must be > 0 s; got {args.duration}")
+    if not (math.isfinite(args.duration) and 0 < args.duration <= MAX_SIMULATE_S):
+        raise UsageError(
+            f"--duration must be a finite number of seconds in (0, {MAX_SIMULATE_S:g}]; "
+            f"got {args.duration}"
+        )
     if args.samples < 2:
         raise UsageError(f"--samples must be >= 2; got {args.samples}")
+    for flag, value in (("--force", args.force), ("--load", args.load),
+                        ("--speed-rpm", args.speed_rpm), ("--duty", args.duty)):
+        if not math.isfinite(value):
+            raise UsageError(f"{flag} must be a finite number; got {value}")
+    if not 0 <= args.duty <= 1:
+        raise UsageError(f"--duty must be in [0, 1]; got {args.duty}")
     ts = jnp.linspace(0.0, args.duration, args.samples)
     if args.model == "linear":
         u = jnp.array([args.force, args.load])
@@ -96,6 +106,11 @@ def cmd_simulate(args) -> int:
         xs = seajax.simulate(p, inp, ts, model="stepper", drive="microstep")
         names = ["i_a", "i_b", "theta", "omega", "x2", "v2", "phi"]
     xs = np.asarray(xs)
+    if not np.all(np.isfinite(xs)):
+        raise SimulationError(
+            "the simulation did not complete (non-finite states): the solver failed over "
+            f"--duration {args.duration:g} s; try a shorter duration or smaller inputs"
+        )
     table = np.column_stack([np.asarray(ts), xs])
     header = ",".join(["t"] + names)
     if args.out:
@@ -103,7 +118,7 @@ def cmd_simulate(args) -> int:
 
         buf = io.StringIO()
         np.savetxt(buf, table, delimiter=",", header=header, comments="")
-        _atomic_write_text(Path(args.out), buf.getvalue())
+        atomic_write_text(args.out, buf.getvalue())
         print(f"wrote {args.out} ({len(ts)} samples)")
     else:
         print(header)
@@ -176,6 +191,8 @@ def cmd_identify(args) -> int:
 
     from .ident import identify, load_csv, load_mat, load_npz
 
+    if args.json:
+        check_output_file(args.json, what="--json")
     path = Path(args.data)
     if not path.is_file():
         raise UsageError(f"data file not found: {path}")
@@ -193,7 +210,7 @@ def cmd_identify(args) -> int:
         raise UsageError(str(e)) from None
     print(res.table())
     if args.json:
-        _atomic_write_text(Path(args.json), json.dumps(res.scores(), indent=2))
+        atomic_write_text(args.json, json.dumps(res.scores(), indent=2, allow_nan=False))
         print(f"wrote {args.json}")
     return 0
 
@@ -210,10 +227,12 @@ def cmd_tune(args) -> int:
     from ._tune.pso import pso
     from ._tune.task import pso_lqr_task
 
+    if args.json:
+        check_output_file(args.json, what="--json")
+    t_start = time.perf_counter()
     cfg = _load_cfg(args.config)
     params = params_from_config(cfg)
     c, ps = cfg["control"], cfg["pso"]
-    t_start = time.perf_counter()
     task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
                         effort_weight=c["effort_weight"], r_scale=c["r_scale"],
                         parametrisation=args.parametrisation)
@@ -221,24 +240,29 @@ def cmd_tune(args) -> int:
     if args.parametrisation == "paper":
         lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0; got {seed}")
 
     def run():
         return pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed), n_particles=ps["n_particles"],
                    n_iters=ps["n_iters"], w=ps["w"], c1=ps["c1"], c2=ps["c2"], vectorized=True)
 
+    # compiled once ahead of time, run once: compile time and run time apart
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run())
-    first = time.perf_counter() - t0
+    compiled = jax.jit(run).lower().compile()
+    compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(run())
+    res = jax.block_until_ready(compiled())
     run_s = time.perf_counter() - t0
+    best = float(res.best_fitness)
     out = {
         "task": "PSO_LQR_TASK.md" if args.preset == "paper" or not args.config else args.config,
         "parametrisation": args.parametrisation,
         "best_position": np.asarray(res.best_position).tolist(),
-        "best_fitness": float(res.best_fitness),
+        "best_fitness": best if np.isfinite(best) else None,
+        "ok": bool(np.isfinite(best)),
         "n_evaluations": int(res.n_evaluations),
-        "compile_s": round(first - run_s, 3),
+        "compile_s": round(compile_s, 3),
         "run_s": round(run_s, 4),
         "evaluations_per_s": float(res.n_evaluations) / run_s,
         "total_s_from_start": round(time.perf_counter() - t_start, 3),
@@ -246,6 +270,15 @@ def cmd_tune(args) -> int:
         "device": jax.devices()[0].platform,
         "dtype": str(res.best_position.dtype),
     }
+    if args.json:
+        atomic_write_text(args.json, json.dumps(out, indent=2, allow_nan=False))
+    if not out["ok"]:
+        print(f"seajax: error: tuning failed: no particle of {out['n_evaluations']} evaluations "
+              "gave a stabilising design with a finite cost (best fitness inf); check the "
+              "weights' box `pso.lower`/`pso.upper` and `control.r_scale`"
+              + (f" (result with \"ok\": false in {args.json})" if args.json else ""),
+              file=sys.stderr)
+        return 1
     w = ", ".join(f"{v:.6g}" for v in out["best_position"])
     print(f"best weights: [{w}]  ({args.parametrisation} parametrisation)")
     print(f"best fitness: {out['best_fitness']:.6e}")
@@ -253,7 +286,6 @@ def cmd_tune(args) -> int:
           f"({out['evaluations_per_s']:.0f} fitness evaluations/s, {out['device']}, "
           f"{out['dtype']})")
     if args.json:
-        _atomic_write_text(Path(args.json), json.dumps(out, indent=2))
         print(f"wrote {args.json}")
     return 0
 
@@ -266,9 +298,12 @@ def main(argv=None) -> int:
 
     try:
         return args.func(args)
-    except (ConfigError, UsageError) as e:
+    except (ConfigError, UsageError, OutputPathError) as e:
         print(f"seajax: error: {e}", file=sys.stderr)
         return 2
+    except SimulationError as e:
+        print(f"seajax: error: {e}", file=sys.stderr)
+        return 1
     except FileNotFoundError as e:
         print(f"seajax: error: file not found: {e.filename or e}", file=sys.stderr)
         return 2

@@ -1,9 +1,9 @@
 """The command line: `seajax reproduce --quick` writes every section; error paths exit 2."""
 
 import json
+import tomllib
 
 import pytest
-import tomllib
 
 from seajax import cli
 from seajax._report.config import default_config, load_config, merge_config, to_toml
@@ -96,7 +96,8 @@ def test_simulate_command(tmp_path, capsys):
     lines = out.read_text().splitlines()
     assert lines[0] == "t,x1,v1,x2,v2" and len(lines) == 12
     assert cli.main(["simulate", "--duration", "-1"]) == 2
-    assert "--duration must be > 0 s; got -1.0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--duration must be a finite number of seconds in (0, 3600]; got -1.0" in err
     assert cli.main(["config"]) == 2
 
 

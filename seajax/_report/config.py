@@ -11,7 +11,14 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover
     tomllib = None
 
-__all__ = ["default_config", "load_config", "merge_config", "to_toml", "ConfigError"]
+__all__ = [
+    "default_config",
+    "load_config",
+    "merge_config",
+    "check_config",
+    "to_toml",
+    "ConfigError",
+]
 
 
 class ConfigError(ValueError):
@@ -111,7 +118,96 @@ def merge_config(base: dict, override: dict, *, source: str = "config") -> dict:
             if key not in base[section]:
                 raise ConfigError(_unknown(source, f"{section}.{key}", list(base[section]), key))
             out[section][key] = _check_value(f"{section}.{key}", base[section][key], value)
-    return out
+    return check_config(out, source=source)
+
+
+def _positive(v):
+    return v > 0
+
+
+def _non_negative(v):
+    return v >= 0
+
+
+def _fraction(v):
+    return 0 < v <= 1
+
+
+# Range rules of single keys: (predicate, what it must be). Lists are checked per entry.
+_RULES = {
+    "run.seed": (_non_negative, ">= 0"),
+    "trials.duration": (_positive, "> 0 s"),
+    "trials.n_samples": (lambda v: v >= 2, ">= 2"),
+    "trials.duty": (_fraction, "in (0, 1]"),
+    "trials.ramp": (_non_negative, ">= 0 s"),
+    "ident.dt": (_positive, "> 0 s"),
+    "ident.n_samples": (lambda v: v >= 100, ">= 100"),
+    "ident.order": (_positive, ">= 1"),
+    "ident.na": (_positive, ">= 1"),
+    "ident.nb": (_positive, ">= 1"),
+    "ident.nc": (_non_negative, ">= 0"),
+    "ident.nk": (_non_negative, ">= 0"),
+    "ident.nn_epochs": (_positive, ">= 1"),
+    "control.horizon": (_positive, "> 0 s"),
+    "control.dt": (_positive, "> 0 s"),
+    "control.q": (_positive, "> 0"),
+    "control.r": (_positive, "> 0"),
+    "control.r_scale": (_positive, "> 0 (R = r_scale * weight must be positive definite)"),
+    "control.effort_weight": (_non_negative, ">= 0"),
+    "pso.n_particles": (_positive, ">= 1"),
+    "pso.n_iters": (_positive, ">= 1"),
+    "pso.lower": (_positive, "> 0 (LQR weights)"),
+    "pso.upper": (_positive, "> 0 (LQR weights)"),
+    "pso.w": (_non_negative, ">= 0"),
+    "pso.c1": (_non_negative, ">= 0"),
+    "pso.c2": (_non_negative, ">= 0"),
+    "refine.steps": (_non_negative, ">= 0"),
+    "refine.learning_rate": (_positive, "> 0"),
+    "refine.tol": (_non_negative, ">= 0"),
+    "robust.n_patients": (_positive, ">= 1"),
+    "robust.n_holdout": (_positive, ">= 1"),
+    "robust.body_mass_min": (_positive, "> 0 kg"),
+    "robust.body_mass_max": (_positive, "> 0 kg"),
+    "robust.forearm_fraction": (_fraction, "in (0, 1]"),
+}
+
+
+def _multiple(horizon: float, dt: float) -> bool:
+    n = horizon / dt
+    return abs(n - round(n)) < 1e-9 * max(1.0, n)
+
+
+def check_config(config: dict, *, source: str = "config") -> dict:
+    """Check the values of a full configuration against their ranges and against each
+    other; raises `ConfigError` naming the key and the value received. Returns `config`."""
+    for name, (ok, must) in _RULES.items():
+        section, key = name.split(".")
+        value = config.get(section, {}).get(key)
+        if value is None:
+            continue
+        for i, v in enumerate(value if isinstance(value, list) else [value]):
+            if not ok(v):
+                where = f"{name}[{i}]" if isinstance(value, list) else name
+                raise ConfigError(f"{source}: config key `{where}` must be {must}; got {v!r}")
+    pso, c = config.get("pso", {}), config.get("control", {})
+    for i, (lo, hi) in enumerate(zip(pso.get("lower", []), pso.get("upper", []))):
+        if not lo < hi:
+            raise ConfigError(
+                f"{source}: config keys `pso.lower[{i}]` = {lo!r} and `pso.upper[{i}]` = "
+                f"{hi!r}: lower must be < upper"
+            )
+    if "horizon" in c and "dt" in c and not _multiple(c["horizon"], c["dt"]):
+        raise ConfigError(
+            f"{source}: config key `control.dt` = {c['dt']!r} must divide "
+            f"`control.horizon` = {c['horizon']!r} into a whole number of steps"
+        )
+    r = config.get("robust", {})
+    if r.get("body_mass_min", 0) > r.get("body_mass_max", math.inf):
+        raise ConfigError(
+            f"{source}: config key `robust.body_mass_min` = {r['body_mass_min']!r} must be <= "
+            f"`robust.body_mass_max` = {r['body_mass_max']!r}"
+        )
+    return config
 
 
 def _unknown(source, name, valid, short=None):
@@ -130,7 +226,15 @@ def load_config(path) -> dict:
     if tomllib is None:  # pragma: no cover
         raise ConfigError("reading TOML needs Python >= 3.11 (tomllib)")
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file (byte {e.start}: {e.reason}); TOML files are UTF-8"
+        ) from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read the config file ({e.strerror})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
     return merge_config(default_config(), data, source=str(path))

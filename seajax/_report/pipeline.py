@@ -10,15 +10,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from .._io import check_output_dir, write_output_dir
 from .config import default_config, merge_config, to_toml
 from .deviations import DEVIATIONS
 
@@ -371,35 +369,25 @@ def report_markdown(ctx: Context) -> str:
 def write_outputs(ctx: Context, out_dir) -> Path:
     """Write report.md, results.json, config.toml and figures/ atomically into `out_dir`.
 
-    Everything is written into a temporary directory beside `out_dir` and renamed into
-    place at the end, so an interrupted run never leaves a partial `out_dir`; an existing
-    `out_dir` is replaced only once the new one is complete.
+    Everything is written into a temporary directory beside `out_dir` and swapped into
+    place at the end (`seajax._io.write_output_dir`), so an interrupted run never leaves a
+    partial `out_dir`. An existing `out_dir` is replaced only if it is empty or seajax
+    wrote it (its `.seajax-output` marker); anything else raises `OutputPathError`.
     """
     import matplotlib.pyplot as plt
 
-    out_dir = Path(out_dir).resolve()
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-", dir=out_dir.parent))
-    try:
+    def fill(tmp: Path) -> None:
         (tmp / "figures").mkdir()
         for name, fig in ctx.figures.items():
             fig.savefig(tmp / "figures" / f"{name}.png", dpi=110)
             plt.close(fig)
         (tmp / "report.md").write_text(report_markdown(ctx))
         results = {"results": ctx.results, "timings_s": ctx.timings, "quick": ctx.quick}
-        (tmp / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+        text = json.dumps(_jsonable(results), indent=2, allow_nan=False)
+        (tmp / "results.json").write_text(text)
         (tmp / "config.toml").write_text(to_toml(ctx.config))
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old-", dir=out_dir.parent))
-            os.rename(out_dir, old / "prev")
-            os.rename(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+
+    return write_output_dir(out_dir, fill, marker={"command": "reproduce"})
 
 
 def reproduce(
@@ -423,6 +411,8 @@ def reproduce(
     if quick is not None:
         cfg["run"]["quick"] = bool(quick)
     params_from_config(cfg)  # validate the plant before any work
+    if out_dir is not None:
+        check_output_dir(out_dir)  # refuse a path it must not replace, before any work
     ctx = Context(config=cfg, quick=cfg["run"]["quick"])
     names = [n for n, _ in STAGES]
     if stages is not None:

@@ -43,6 +43,7 @@ from .._control.exact_cost import (
 from .._control.lqr import lqr
 from .._params import SEAParams
 from .._plant.linear import linear_model
+from .._precision import warn_if_float32
 
 __all__ = ["LQRTask", "pso_lqr_task", "PARAMETRISATIONS", "bryson_log_weights"]
 
@@ -212,10 +213,20 @@ def pso_lqr_task(
     **Returns:** an `LQRTask`; `task.fitness_batch` is the swarm fitness, `task.bounds`
     the box.
     """
+    warn_if_float32("pso_lqr_task")
     if parametrisation not in PARAMETRISATIONS:
         raise ValueError(
             f"`parametrisation` must be one of {PARAMETRISATIONS}; got {parametrisation!r}"
         )
+    for name, v in (("reference", reference), ("horizon", horizon), ("dt", dt),
+                    ("effort_weight", effort_weight), ("r_scale", r_scale),
+                    ("theta_start", theta_start), ("theta_end", theta_end)):
+        if not np.isfinite(float(v)):
+            raise ValueError(f"`{name}` must be finite; got {v!r}")
+    if not float(r_scale) > 0:
+        raise ValueError(f"`r_scale` must be > 0 (R = r_scale * weight); got {r_scale!r}")
+    if not float(effort_weight) >= 0:
+        raise ValueError(f"`effort_weight` must be >= 0; got {effort_weight!r}")
     n_steps = horizon / dt
     if not (dt > 0 and horizon > 0 and abs(n_steps - round(n_steps)) < 1e-9 * max(1, n_steps)):
         raise ValueError(

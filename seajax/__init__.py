@@ -93,6 +93,7 @@ from ._control.exact_cost import sine_signal as sine_signal
 from ._control.exact_cost import stein_quadratic as stein_quadratic
 from ._control.exact_cost import stein_sum as stein_sum
 from ._control.exact_cost import step_signal as step_signal
+from ._tune.checkpoint import CheckpointError as CheckpointError
 from ._tune.checkpoint import ProgressBar as ProgressBar
 from ._tune.checkpoint import load_checkpoint as load_checkpoint
 from ._tune.checkpoint import pso_resumable as pso_resumable

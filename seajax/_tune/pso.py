@@ -88,6 +88,9 @@ class PSOResult(eqx.Module):
     - `n_evaluations`: fitness evaluations made (`n_iterations * n_particles`).
     - `n_iterations`: iterations run (less than `n_iters` after an early stop).
     - `stopped_early`: `True` if the tolerance stopped the run.
+    - `ok`: `True` if some evaluation gave a finite fitness. `False` when every
+      evaluation was non-finite (NaN or inf: counted as `+inf`): then `best_fitness` is
+      `+inf` and `best_position` is only the first particle's starting point, no result.
     - `state`: the final `PSOState` (continue it with `pso_run`).
     """
 
@@ -97,20 +100,132 @@ class PSOResult(eqx.Module):
     n_evaluations: Int[Array, ""]
     n_iterations: Int[Array, ""]
     stopped_early: Bool[Array, ""]
+    ok: Bool[Array, ""]
     state: PSOState
 
 
+def _is_traced(x) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(x))
+
+
+def _describe(x) -> str:
+    """A short description of a received value for error messages."""
+    if isinstance(x, jax.Array | np.ndarray) and getattr(x, "ndim", 0) > 0:
+        return f"a {x.dtype} array of shape {tuple(x.shape)}"
+    r = repr(x)
+    return r if len(r) <= 120 else r[:117] + "..."
+
+
+def _check_count(name: str, value, minimum: int = 1, *, allow_none: bool = False) -> None:
+    """`value` must be a Python/NumPy int (not a bool) `>= minimum` (or `None` if allowed)."""
+    if value is None and allow_none:
+        return
+    if (
+        isinstance(value, bool | np.bool_)
+        or not isinstance(value, int | np.integer)
+        or value < minimum
+    ):
+        kind = {0: "a non-negative int", 1: "a positive int"}.get(minimum, f"an int >= {minimum}")
+        none = " or None" if allow_none else ""
+        plain = type(value) is int or isinstance(value, np.integer)
+        typ = "" if plain else f" ({type(value).__name__})"
+        raise ValueError(f"`{name}` must be {kind}{none}; got {_describe(value)}{typ}")
+
+
+def _check_flag(name: str, value) -> None:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"`{name}` must be True or False; got {_describe(value)}")
+
+
+def _check_coef(name: str, value, shape=None, *, what: str | None = None):
+    """A coefficient (`w`, `c1`, `c2`, a tolerance): real, finite, `>= 0`.
+
+    Concrete values raise `ValueError` here; traced values are checked at run time with
+    `eqx.error_if` (the returned value carries the check and must be used).
+    """
+    what = f"`{name}`" if what is None else what
+    dtype = getattr(value, "dtype", None)
+    if dtype is None:
+        try:
+            dtype = np.asarray(value).dtype
+        except Exception:  # noqa: BLE001 - not array-like at all
+            dtype = np.dtype(object)
+    if np.dtype(dtype).kind not in "fiu":
+        raise ValueError(f"{what} must be a real number >= 0; got {_describe(value)}")
+    if shape is not None:
+        try:
+            ok_shape = np.broadcast_shapes(np.shape(value), shape) == tuple(shape)
+        except ValueError:
+            ok_shape = False
+        if not ok_shape:
+            raise ValueError(
+                f"{what} must be a scalar or broadcast to {tuple(shape)}; got shape "
+                f"{np.shape(value)}"
+            )
+    if _is_traced(value):
+        v = jnp.asarray(value)
+        bad = ~jnp.all(jnp.isfinite(v) & (v >= 0))
+        return eqx.error_if(v, bad, f"{what} must be finite and >= 0 (a traced value)")
+    a = np.asarray(value)
+    if not np.all(np.isfinite(a) & (a >= 0)):
+        raise ValueError(f"{what} must be finite and >= 0; got {_describe(value)}")
+    return value
+
+
+def _check_tol(tol):
+    """`tol`: `None` or a finite real `>= 0` (traced: checked at run time)."""
+    if tol is None:
+        return None
+    if isinstance(tol, bool | np.bool_) or np.shape(tol) != ():
+        raise ValueError(f"`tol` must be a non-negative float or None; got {_describe(tol)}")
+    if _is_traced(tol):
+        return _check_coef("tol", tol)
+    if not isinstance(tol, float | int | np.floating | np.integer) or not (
+        np.isfinite(tol) and tol >= 0
+    ):
+        raise ValueError(f"`tol` must be a non-negative float or None; got {_describe(tol)}")
+    return tol
+
+
+def _check_key(key) -> None:
+    """One JAX PRNG key: a typed key of shape `()` or a raw `uint32` key `(k,)`."""
+    if isinstance(key, jax.Array | np.ndarray):
+        if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+            if key.shape == ():
+                return
+        elif key.dtype == np.uint32 and key.ndim == 1:
+            return
+    raise ValueError(
+        "`key` must be one JAX PRNG key (`jax.random.key(seed)` or "
+        f"`jax.random.PRNGKey(seed)`); got {_describe(key)}"
+    )
+
+
+def _check_callable(name: str, f, *, allow_none: bool = False) -> None:
+    if (f is None and allow_none) or callable(f):
+        return
+    raise TypeError(f"`{name}` must be a callable; got {_describe(f)}")
+
+
 def _check_bounds(lower, upper):
+    for name, b in (("lower", lower), ("upper", upper)):
+        dt = getattr(b, "dtype", None)
+        dt = np.asarray(b).dtype if dt is None and not _is_traced(b) else dt
+        if dt is not None and np.dtype(dt).kind not in "fiub":
+            raise ValueError(f"`{name}` must be a real array; got {_describe(b)}")
     lower = jnp.asarray(lower, dtype=jnp.result_type(float))
     upper = jnp.asarray(upper, dtype=jnp.result_type(float))
     if lower.ndim != 1 or lower.shape[0] < 1:
         raise ValueError(f"`lower` must be a 1-D array (n_dims,); got shape {lower.shape}")
     if upper.shape != lower.shape:
         raise ValueError(f"`upper` must have the shape of `lower` {lower.shape}; got {upper.shape}")
-    try:
-        lo, hi = np.asarray(lower), np.asarray(upper)
-    except Exception:  # traced bounds: not checkable here
+    if _is_traced((lower, upper)):  # checked at run time: the check survives `jax.jit`
+        ok = jnp.all(jnp.isfinite(lower)) & jnp.all(jnp.isfinite(upper)) & jnp.all(lower < upper)
+        lower = eqx.error_if(
+            lower, ~ok, "`lower` must be finite and strictly below `upper` (traced bounds)"
+        )
         return lower, upper
+    lo, hi = np.asarray(lower), np.asarray(upper)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
         raise ValueError(
             f"`lower` must be finite and strictly below `upper`; got lower={lo}, upper={hi}"
@@ -118,26 +233,61 @@ def _check_bounds(lower, upper):
     return lower, upper
 
 
-def _check_options(n_particles, bounds, velocity_clamp, patience):
-    if not isinstance(n_particles, int | np.integer) or n_particles < 1:
-        raise ValueError(f"`n_particles` must be a positive int; got {n_particles!r}")
-    if bounds not in BOUNDARY_STRATEGIES:
-        raise ValueError(f"`bounds` must be one of {BOUNDARY_STRATEGIES}; got {bounds!r}")
-    if velocity_clamp is not None:
-        if not isinstance(velocity_clamp, tuple | list) or len(velocity_clamp) != 2:
+def _check_clamp(velocity_clamp):
+    """`None` or `(v_min, v_max)`, real, finite, `v_min < v_max`; traced: at run time."""
+    if velocity_clamp is None:
+        return None
+    if not isinstance(velocity_clamp, tuple | list) or len(velocity_clamp) != 2:
+        raise ValueError(
+            f"`velocity_clamp` must be a pair (v_min, v_max) or None; got "
+            f"{_describe(velocity_clamp)}"
+        )
+    vmin, vmax = velocity_clamp
+    for v in (vmin, vmax):
+        dt = getattr(v, "dtype", None)
+        dt = np.asarray(v).dtype if dt is None else dt
+        if np.dtype(dt).kind not in "fiu":
             raise ValueError(
-                f"`velocity_clamp` must be a pair (v_min, v_max) or None; got {velocity_clamp!r}"
+                f"`velocity_clamp` must hold two real numbers; got {_describe(velocity_clamp)}"
             )
-        try:
-            vmin, vmax = (np.asarray(v) for v in velocity_clamp)
-            if not np.all(vmin < vmax):
-                raise ValueError(
-                    f"`velocity_clamp` must have v_min < v_max; got {velocity_clamp!r}"
-                )
-        except jax.errors.TracerArrayConversionError:  # pragma: no cover - traced clamp
-            pass
-    if not isinstance(patience, int | np.integer) or patience < 1:
-        raise ValueError(f"`patience` must be a positive int; got {patience!r}")
+    if _is_traced((vmin, vmax)):
+        vmin, vmax = jnp.asarray(vmin), jnp.asarray(vmax)
+        ok = jnp.all(jnp.isfinite(vmin) & jnp.isfinite(vmax) & (vmin < vmax))
+        vmin = eqx.error_if(
+            vmin, ~ok, "`velocity_clamp` must be finite with v_min < v_max (a traced value)"
+        )
+        return vmin, vmax
+    a, b = np.asarray(vmin), np.asarray(vmax)
+    if not np.all(np.isfinite(a) & np.isfinite(b)):
+        raise ValueError(f"`velocity_clamp` must be finite; got {velocity_clamp!r}")
+    if not np.all(a < b):
+        raise ValueError(f"`velocity_clamp` must have v_min < v_max; got {velocity_clamp!r}")
+    return velocity_clamp
+
+
+def _check_options(n_particles, bounds, velocity_clamp, patience):
+    _check_count("n_particles", n_particles)
+    if not isinstance(bounds, str) or bounds not in BOUNDARY_STRATEGIES:
+        raise ValueError(f"`bounds` must be one of {BOUNDARY_STRATEGIES}; got {bounds!r}")
+    _check_clamp(velocity_clamp)
+    _check_count("patience", patience)
+
+
+def _check_run_options(
+    fitness, *, w, c1, c2, w_schedule, tol, vectorized, batch_size, shape=None
+) -> None:
+    """The eager checks shared by `pso`, `pso_run`, `pso_resumable` and `pso_sweep`.
+
+    Traced coefficients are left to `pso_tell` (run-time checks, `eqx.error_if`).
+    """
+    _check_callable("fitness", fitness)
+    for name, v in (("w", w), ("c1", c1), ("c2", c2)):
+        if not _is_traced(v):
+            _check_coef(name, v, shape)
+    _check_callable("w_schedule", w_schedule, allow_none=True)
+    _check_tol(tol)
+    _check_flag("vectorized", vectorized)
+    _check_count("batch_size", batch_size, allow_none=True)
 
 
 def pso_init(
@@ -160,8 +310,10 @@ def pso_init(
 
     **Returns:** a `PSOState` at iteration 0.
     """
+    _check_key(key)
+    _check_count("n_particles", n_particles)
     lower, upper = _check_bounds(lower, upper)
-    _check_options(n_particles, "periodic", velocity_clamp, 1)
+    velocity_clamp = _check_clamp(velocity_clamp)
     n = lower.shape[0]
     key, k_pos, k_vel = jr.split(key, 3)
     if init_position is None:
@@ -173,14 +325,19 @@ def pso_init(
                 f"`init_position` must have shape (n_particles, n_dims) = ({n_particles}, {n}); "
                 f"got {position.shape}"
             )
-        try:
-            p = np.asarray(position)
-            if not (np.all(p >= np.asarray(lower)) and np.all(p <= np.asarray(upper))):
-                raise ValueError(
-                    "`init_position` must lie within [lower, upper]; got points outside"
-                )
-        except jax.errors.TracerArrayConversionError:  # pragma: no cover
-            pass
+        inside = (position >= lower) & (position <= upper)  # False for NaN
+        if _is_traced((position, lower, upper)):  # checked at run time
+            position = eqx.error_if(
+                position,
+                ~jnp.all(inside),
+                "`init_position` must lie within [lower, upper] (a traced value)",
+            )
+        elif not bool(jnp.all(inside)):
+            n_out = int(jnp.sum(~jnp.all(inside, axis=1)))
+            raise ValueError(
+                f"`init_position` must lie within [lower, upper]; got {n_out} of "
+                f"{n_particles} points outside (or NaN)"
+            )
     vmin, vmax = (0.0, 1.0) if velocity_clamp is None else velocity_clamp
     velocity = jr.uniform(k_vel, (n_particles, n), lower.dtype, vmin, vmax)
     int_t = jnp.int32
@@ -257,15 +414,28 @@ def pso_tell(
     `ftol`); `None` counts only iterations with no improvement at all.
 
     **Returns:** the next `PSOState`.
+
+    **Raises:** `ValueError` naming `w`, `c1`, `c2` or `tol` unless finite and `>= 0`
+    (traced values: at run time, `eqx.error_if`, as for `w_schedule`'s values);
+    `TypeError` for a complex `fitness` (never truncated to its real part).
     """
-    if bounds not in BOUNDARY_STRATEGIES:
+    if not isinstance(state, PSOState):
+        raise TypeError(f"`state` must be a PSOState (from `pso_init`); got {_describe(state)}")
+    if not isinstance(bounds, str) or bounds not in BOUNDARY_STRATEGIES:
         raise ValueError(f"`bounds` must be one of {BOUNDARY_STRATEGIES}; got {bounds!r}")
-    f = jnp.asarray(fitness, state.pbest_fitness.dtype)
+    f = jnp.asarray(fitness)
+    _check_real_fitness(f)
+    f = jnp.asarray(f, state.pbest_fitness.dtype)
     if f.shape != state.pbest_fitness.shape:
         raise ValueError(
             f"`fitness` must have shape (n_particles,) = {state.pbest_fitness.shape}; got {f.shape}"
         )
-    f = jnp.where(jnp.isfinite(f), f, jnp.inf)
+    shape = state.position.shape
+    w, c1, c2 = (_check_coef(n, v, shape) for n, v in (("w", w), ("c1", c1), ("c2", c2)))
+    tol = _check_tol(tol)
+    velocity_clamp = _check_clamp(velocity_clamp)
+    _check_callable("w_schedule", w_schedule, allow_none=True)
+    f = jnp.where(jnp.isfinite(f), f, jnp.inf)  # NaN and -inf too: never a best
     better = f < state.pbest_fitness
     pbest_fitness = jnp.where(better, f, state.pbest_fitness)
     pbest_position = jnp.where(better[:, None], state.position, state.pbest_position)
@@ -284,7 +454,13 @@ def pso_tell(
     x = state.position
     r1 = jr.uniform(k1, x.shape, x.dtype)
     r2 = jr.uniform(k2, x.shape, x.dtype)
-    w_now = w if w_schedule is None else w_schedule(state.iteration)
+    if w_schedule is None:
+        w_now = w
+    else:
+        w_now = _check_coef(
+            "w_schedule", w_schedule(state.iteration), shape,
+            what="`w_schedule` (its inertia at this iteration)",
+        )  # fmt: skip
     v = w_now * state.velocity + c1 * r1 * (pbest_position - x) + c2 * r2 * (best_position - x)
     if velocity_clamp is not None:
         v = jnp.clip(v, velocity_clamp[0], velocity_clamp[1])
@@ -305,6 +481,18 @@ def pso_tell(
     )
 
 
+def _check_real_fitness(out) -> None:
+    """The fitness must be real: a complex one is refused, not truncated to its real part."""
+    dt = np.dtype(out.dtype)
+    if dt.kind == "c":
+        raise TypeError(
+            f"`fitness` must return real values; it returned {dt} (complex). Return the "
+            "real part or the modulus explicitly if that is what is meant"
+        )
+    if dt.kind not in "fiub":
+        raise TypeError(f"`fitness` must return real numbers; it returned dtype {dt}")
+
+
 def evaluate_swarm(
     fitness: Callable,
     positions: Float[Array, "particles n_dims"],
@@ -321,6 +509,9 @@ def evaluate_swarm(
     the fast path for hand-batched fitness functions). `batch_size` evaluates in chunks
     of that many particles (`lax.map`), bounding memory for very large swarms.
     """
+    _check_callable("fitness", fitness)
+    _check_flag("vectorized", vectorized)
+    _check_count("batch_size", batch_size, allow_none=True)
     call = (lambda x: fitness(x)) if args is None else (lambda x: fitness(x, args))
     n = positions.shape[0]
     if batch_size is None or batch_size >= n:
@@ -333,6 +524,7 @@ def evaluate_swarm(
         inner = call if vectorized else jax.vmap(call)
         out = jax.lax.map(inner, xp).reshape(-1)[:n]
     out = jnp.asarray(out)
+    _check_real_fitness(out)
     if out.shape != (n,):
         raise ValueError(
             f"`fitness` must return one scalar per particle, shape ({n},); got {out.shape}"
@@ -407,9 +599,14 @@ def pso_run(
     **Returns:** `(state, history, n_done)`: the new state, the best fitness after each
     step (`(n_steps,)`, padded with the final best after a stop) and the steps done.
     """
+    if not isinstance(state, PSOState):
+        raise TypeError(f"`state` must be a PSOState (from `pso_init`); got {_describe(state)}")
     _check_options(state.position.shape[0], bounds, velocity_clamp, patience)
-    if not isinstance(n_steps, int | np.integer) or n_steps < 0:
-        raise ValueError(f"`n_steps` must be a non-negative int; got {n_steps!r}")
+    _check_count("n_steps", n_steps, 0)
+    _check_run_options(
+        fitness, w=w, c1=c1, c2=c2, w_schedule=w_schedule, tol=tol, vectorized=vectorized,
+        batch_size=batch_size, shape=state.position.shape,
+    )  # fmt: skip
     opts = dict(
         w=w,
         c1=c1,
@@ -476,13 +673,26 @@ def pso(
     - `batch_size`: evaluate the swarm in chunks of this many particles (memory bound).
 
     **Returns:** a `PSOResult` (`best_position`, `best_fitness`, `history`,
-    `n_evaluations`, `n_iterations`, `stopped_early`, `state`).
+    `n_evaluations`, `n_iterations`, `stopped_early`, `ok`, `state`). `ok` is `False`
+    when no evaluation gave a finite fitness (then `best_fitness` is `+inf` and
+    `best_position` is not a result).
+
+    **Raises:** `ValueError` naming the argument for bad counts (`n_particles`,
+    `n_iters`, `patience`, `batch_size`: ints, bools refused), non-finite or negative
+    `w`, `c1`, `c2`, `tol`, a bad box, `velocity_clamp`, `key` or `init_position`;
+    `TypeError` for a non-callable or complex-valued `fitness` (checked from the
+    output's dtype when traced). Under `jax.jit`, traced bounds, coefficients,
+    `velocity_clamp`, `init_position` and `w_schedule`'s values are checked at run time
+    (`eqx.error_if`, a `RuntimeError` naming the argument).
     """
     _check_options(n_particles, bounds, velocity_clamp, patience)
-    if not isinstance(n_iters, int | np.integer) or n_iters < 1:
-        raise ValueError(f"`n_iters` must be a positive int; got {n_iters!r}")
-    if tol is not None and not (isinstance(tol, float | int) and tol >= 0):
-        raise ValueError(f"`tol` must be a non-negative float or None; got {tol!r}")
+    _check_count("n_iters", n_iters)
+    if tol is not None and _is_traced(tol):
+        raise ValueError("`tol` must be a Python float or None (it selects the loop); got a tracer")
+    _check_run_options(
+        fitness, w=w, c1=c1, c2=c2, w_schedule=w_schedule, tol=tol, vectorized=vectorized,
+        batch_size=batch_size,
+    )  # fmt: skip
     state = pso_init(
         lower,
         upper,
@@ -514,5 +724,6 @@ def pso(
         n_evaluations=state.n_evaluations,
         n_iterations=n_done,
         stopped_early=n_done < n_iters,
+        ok=jnp.isfinite(state.best_fitness),
         state=state,
     )

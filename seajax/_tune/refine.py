@@ -227,25 +227,50 @@ def refine_resumable(
     `stop_after` (stop, checkpointed, after this many steps in total: an interruption,
     or a run split over sessions).
 
+    The checkpoint records what defines the run: `x0`, `max_steps`, `tol`, `gtol`,
+    `patience`, the box (`lower`, `upper`) and the dtype; resuming with any of them changed
+    raises `ValueError` naming the file and each mismatching field (old and new value).
+    `chunk`, `progress` and `stop_after` may change. The `cost` function and the
+    `optimizer` are **not** recorded (functions and optax transformations cannot be hashed
+    reliably): another optimizer is detected only when its state has another structure
+    (e.g. Adam vs L-BFGS), another cost or learning rate not at all. A corrupt or
+    truncated checkpoint raises `seajax.CheckpointError` naming the file.
+
     **Returns:** a `RefineResult`; after `stop_after`, the partial run.
     """
-    from .checkpoint import ProgressBar, load_checkpoint, save_checkpoint
+    from .checkpoint import ProgressBar, _corrupt, load_checkpoint, save_checkpoint
+    from .pso import _check_count
 
     x0, lower, upper = _check_refine_args(x0, max_steps, patience, lower, upper)
-    if not isinstance(chunk, int | np.integer) or chunk < 1:
-        raise ValueError(f"`chunk` must be a positive int; got {chunk!r}")
+    _check_count("chunk", chunk)
+    _check_count("stop_after", stop_after, allow_none=True)
     optimizer = optax.adam(0.05) if optimizer is None else optimizer
     args = (cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience))
     carry = _refine_start(cost, x0, optimizer, int(max_steps))  # also the checkpoint template
-    if checkpoint is not None and os.path.exists(checkpoint):
-        carry = load_checkpoint(checkpoint, carry)
+    run = None
+    if checkpoint is not None:
+        run = {
+            "kind": "refine_resumable", "format": 1, "x0": np.asarray(x0).tolist(),
+            "dtype": str(x0.dtype), "max_steps": int(max_steps), "tol": float(tol),
+            "gtol": float(gtol), "patience": int(patience),
+            "lower": None if lower is None else np.asarray(lower).tolist(),
+            "upper": None if upper is None else np.asarray(upper).tolist(),
+        }  # fmt: skip
+        if os.path.exists(checkpoint):
+            carry = load_checkpoint(checkpoint, carry, run=run)
+            if not 0 <= int(carry.i) <= int(max_steps):
+                raise _corrupt(
+                    os.fspath(checkpoint),
+                    f"inconsistent refinement state: step {int(carry.i)} outside "
+                    f"[0, max_steps={int(max_steps)}]",
+                )
     report = ProgressBar(max_steps, label="refine") if progress is True else (progress or None)
     limit = max_steps if stop_after is None else min(max_steps, int(stop_after))
     while int(carry.i) < limit and not bool(_stopped(carry, gtol, patience)):
         target = jnp.asarray(min(int(carry.i) + chunk, limit), jnp.int32)
         carry = _refine_loop(*args, lower, upper, carry=carry, limit=target)
         if checkpoint is not None:
-            save_checkpoint(checkpoint, carry)
+            save_checkpoint(checkpoint, carry, run=run)
         if report is not None:
             report(int(carry.i), float(carry.best_f))
     return _refine_result(carry, x0, float(gtol), int(patience))

@@ -27,7 +27,17 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .pso import PSOResult, evaluate_swarm, pso
+from .pso import (
+    PSOResult,
+    _check_callable,
+    _check_count,
+    _check_flag,
+    _check_key,
+    _check_options,
+    _check_run_options,
+    evaluate_swarm,
+    pso,
+)
 
 __all__ = ["batched_fitness", "evaluate_points", "pso_sweep", "device_mesh"]
 
@@ -55,6 +65,11 @@ class batched_fitness(eqx.Module):
     vectorized: bool = eqx.field(static=True, default=False)
     batch_size: int | None = eqx.field(static=True, default=None)
     mesh: Any = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        _check_callable("fitness", self.fitness)
+        _check_flag("vectorized", self.vectorized)
+        _check_count("batch_size", self.batch_size, allow_none=True)
 
     def __call__(self, X: Float[Array, "particles n_dims"]) -> Float[Array, " particles"]:
         X = jnp.asarray(X)
@@ -125,9 +140,20 @@ def pso_sweep(
     Seed `i` uses `jax.random.split(key, n_seeds)[i]`, so its result equals
     `pso(..., key=split(key, n_seeds)[i])` (same arithmetic, batched). Seeds are vmapped
     in chunks of `seed_batch_size` (`lax.map`; `None`: all at once), bounding memory.
+    `ok` has the seed axis too: `False` for a seed whose swarm saw no finite fitness.
+
+    **Raises:** as `pso`; `ValueError` naming `n_seeds` or `seed_batch_size` unless a
+    positive int (`seed_batch_size` may be `None`).
     """
-    if not isinstance(n_seeds, int | np.integer) or n_seeds < 1:
-        raise ValueError(f"`n_seeds` must be a positive int; got {n_seeds!r}")
+    _check_key(key)
+    _check_count("n_seeds", n_seeds)
+    _check_count("seed_batch_size", seed_batch_size, allow_none=True)
+    _check_count("n_iters", n_iters)
+    _check_options(n_particles, bounds, velocity_clamp, 1)
+    _check_run_options(
+        fitness, w=w, c1=c1, c2=c2, w_schedule=None, tol=None, vectorized=vectorized,
+        batch_size=None,
+    )  # fmt: skip
     keys = jr.split(key, n_seeds)
 
     def one(k):

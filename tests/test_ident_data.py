@@ -44,7 +44,7 @@ def test_csv_errors_name_file_and_column(tmp_path):
         ident.load_csv(p, inputs=["u"], outputs=["y"], time="t")
     p = tmp_path / "short.csv"
     p.write_text("t,u,y\n0,1,2\n0.1,1\n")
-    with pytest.raises(ValueError, match=r"short\.csv: row 2 has 2 fields"):
+    with pytest.raises(ValueError, match=r"short\.csv: row 1 \(line 3\) has 2 fields"):
         ident.load_csv(p, inputs=["u"], outputs=["y"], time="t")
     p = _write_csv(tmp_path / "nodt.csv", ["u", "y"], ok[:, 1:])
     with pytest.raises(ValueError, match=r"nodt\.csv: give `dt`"):

@@ -5,10 +5,11 @@ identifiers (`n4sid` subspace state space with noise gain, `arx`, `armax`,
 `select_order`), the neural identifiers (`nn`: static 2-15-2 or NARX, trained by
 Levenberg-Marquardt or Adam; `nss`: a two-tank neural state space with monotone
 outflow networks), evaluation (`compare`, metrics) and the paper's model
-comparison (`paper_table6`, `plot_comparison`). Linear algebra that runs once per data
-set (QR/SVD/least squares of N4SID and ARX) is NumPy/SciPy; everything that is
-differentiated or iterated (ARMAX prediction-error fit, networks, simulation and
-prediction of every model) is JAX.
+comparison (`paper_table6`, `plot_comparison`); checks of what a record can identify
+(`excitation_order` and the `IdentificationWarning` categories that `identify` issues).
+Linear algebra that runs once per data set (QR/SVD/least squares of N4SID and ARX) is
+NumPy/SciPy; everything that is differentiated or iterated (ARMAX prediction-error
+fit, networks, simulation and prediction of every model) is JAX.
 """
 
 from ._arx import OrderSearch as OrderSearch
@@ -16,6 +17,15 @@ from ._arx import PolyModel as PolyModel
 from ._arx import armax as armax
 from ._arx import arx as arx
 from ._arx import select_order as select_order
+from ._checks import MIN_SCORED as MIN_SCORED
+from ._checks import PE_RTOL as PE_RTOL
+from ._checks import SAMPLES_PER_PARAMETER as SAMPLES_PER_PARAMETER
+from ._checks import ConstantOutputWarning as ConstantOutputWarning
+from ._checks import ExcitationWarning as ExcitationWarning
+from ._checks import IdentificationWarning as IdentificationWarning
+from ._checks import ShortRecordWarning as ShortRecordWarning
+from ._checks import UndefinedScoreWarning as UndefinedScoreWarning
+from ._checks import excitation_order as excitation_order
 from ._compare import Comparison as Comparison
 from ._compare import Scores as Scores
 from ._compare import compare as compare

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import equinox as eqx
@@ -10,6 +11,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from . import _metrics as mt
+from ._checks import UndefinedScoreWarning
 from ._data import IOData
 from ._statespace import horizon_label, initial_label
 
@@ -42,6 +44,13 @@ class Scores(eqx.Module):
     - `horizon` ("1-step", "k-step", "free-run"), `initial` (how the initial state was
       set), `n_scored` (samples scored), `skip` (leading samples not scored, the initial
       lags of a NARX model), `output_names`.
+    - `undefined`: `(output, score, reason)` for every score that is undefined: the fit %,
+      normalised RMSEs and correlations of a measured output that is constant over the
+      scored samples (they divide by its variation; `rmse`, `mae` stay defined), the
+      correlations of a constant model output, `nrmse_mean` of a zero-mean output, and
+      every score of a model output that is not finite (a diverged simulation). The
+      arrays hold NaN there; `as_dict` and `format_scores` show `None` / "n/a" and the
+      reason, never NaN.
     """
 
     fit: Float[Array, " n_y"]
@@ -61,9 +70,29 @@ class Scores(eqx.Module):
     n_scored: int = eqx.field(static=True)
     skip: int = eqx.field(static=True)
     output_names: tuple[str, ...] = eqx.field(static=True)
+    undefined: tuple[tuple[str, str, str], ...] = eqx.field(static=True, default=())
+
+    def value(self, name: str, output: int | str = 0) -> float | None:
+        """One score as a Python float, or `None` where it is undefined (see `reason`)."""
+        i = output if isinstance(output, int) else self.output_names.index(output)
+        v = float(np.asarray(getattr(self, name))[i])
+        if not np.isfinite(v) or self.reason(name, i) is not None:
+            return None
+        return v
+
+    def reason(self, name: str, output: int | str = 0) -> str | None:
+        """Why score `name` of `output` is undefined, or `None` if it is defined."""
+        out = output if isinstance(output, str) else self.output_names[output]
+        for o, sc, why in self.undefined:
+            if o == out and sc == name:
+                return why
+        v = float(np.asarray(getattr(self, name))[self.output_names.index(out)])
+        return None if np.isfinite(v) else f"not finite ({v})"
 
     def as_dict(self) -> dict:
-        """Plain-Python scores `{output: {score: float}}`, with the horizon and initial state."""
+        """JSON-safe scores `{output: {score: float | None, "undefined": {score: reason}}}`
+        with the horizon, initial state and `n_scored`: an undefined score is `None` and
+        its reason is under `"undefined"` (`json.dumps(..., allow_nan=False)` works)."""
         out = {
             "horizon": self.horizon,
             "initial": self.initial,
@@ -72,10 +101,66 @@ class Scores(eqx.Module):
             "outputs": {},
         }
         for i, name in enumerate(self.output_names):
-            out["outputs"][name] = {
-                s: float(np.asarray(getattr(self, s))[i]) for s in SCORE_NAMES + ("y_mean", "y_sd")
-            }
+            row: dict = {}
+            why: dict = {}
+            for sc in SCORE_NAMES + ("y_mean", "y_sd"):
+                row[sc] = self.value(sc, i)
+                if row[sc] is None:
+                    why[sc] = self.reason(sc, i)
+            row["undefined"] = why
+            out["outputs"][name] = row
         return out
+
+
+def _undefined(ys: np.ndarray, hs: np.ndarray, skip: int, names, values: dict) -> tuple:
+    """`(output, score, reason)` of every undefined score (see `Scores.undefined`)."""
+    n = ys.shape[0]
+    rows = []
+    for i, name in enumerate(names):
+        y, h = ys[:, i], hs[:, i]
+        why: dict[str, str] = {}
+        bad = np.flatnonzero(~np.isfinite(h))
+        if bad.size:
+            r = (
+                f"the model output is not finite ({h[bad[0]]} at sample {bad[0] + skip}): "
+                "the simulation diverged"
+            )
+            why = {sc: r for sc in SCORE_NAMES}
+        else:
+            if np.ptp(y) == 0:
+                r = (
+                    f"the measured output {name!r} is constant ({y[0]:g}) over the {n} scored "
+                    "samples: fit %, normalised RMSE and correlations divide by its variation "
+                    "(rmse and mae stay defined)"
+                )
+                why.update(
+                    {sc: r for sc in ("fit", "nrmse_range", "nrmse_std", "pearson", "spearman")}
+                )
+            elif np.ptp(h) == 0:
+                r = (
+                    f"the model output is constant ({h[0]:g}) over the {n} scored samples: "
+                    "its correlation with the measured output is undefined"
+                )
+                why.update({sc: r for sc in ("pearson", "spearman")})
+            if np.mean(y) == 0:
+                why["nrmse_mean"] = f"the mean of the measured output {name!r} is 0"
+        for sc in SCORE_NAMES + ("y_mean", "y_sd"):
+            v = float(values[sc][i])
+            if not np.isfinite(v) and sc not in why:
+                why[sc] = f"not finite ({v})"
+        rows += [(name, sc, r) for sc, r in why.items()]
+    return tuple(rows)
+
+
+def undefined_message(groups: dict) -> str:
+    """One line per reason: `{reason: [(output, score, where), ...]}` -> text."""
+    parts = []
+    for reason, items in groups.items():
+        scores = list(dict.fromkeys(sc for _, sc, _ in items))
+        where = list(dict.fromkeys(w for _, _, w in items if w))
+        at = f" ({', '.join(where)})" if where else ""
+        parts.append(f"{', '.join(scores)} undefined{at}, reported as None: {reason}")
+    return "; ".join(parts)
 
 
 def score(
@@ -86,8 +171,14 @@ def score(
     initial: str,
     skip: int = 0,
     output_names: Sequence[str] | None = None,
+    warn: bool = True,
 ) -> Scores:
-    """All Table 6 scores of `yhat[skip:]` against `y[skip:]` (see `Scores`)."""
+    """All Table 6 scores of `yhat[skip:]` against `y[skip:]` (see `Scores`).
+
+    Undefined scores (a constant measured output, a constant or non-finite model output)
+    are listed in `Scores.undefined` and, with `warn=True`, announced by one
+    `UndefinedScoreWarning`.
+    """
     y = jnp.asarray(y)
     yhat = jnp.asarray(yhat)
     if y.ndim == 1:
@@ -100,7 +191,11 @@ def score(
         if output_names is not None
         else tuple(f"y{i + 1}" for i in range(y.shape[1]))
     )
-    return Scores(
+    if len(names) != y.shape[1]:
+        raise ValueError(
+            f"`output_names` must have {y.shape[1]} entries; got {len(names)}: {names}"
+        )
+    values = dict(
         fit=mt.fit_percent(ys, hs),
         mean=jnp.mean(hs, axis=0),
         sd=jnp.std(hs, axis=0, ddof=1),
@@ -113,11 +208,29 @@ def score(
         nrmse_std=mt.nrmse(ys, hs, normalisation="std"),
         pearson=mt.pearson(ys, hs),
         spearman=mt.spearman(ys, hs),
+    )
+    undefined = _undefined(
+        np.asarray(ys),
+        np.asarray(hs),
+        int(skip),
+        names,
+        {k: np.asarray(v) for k, v in values.items()},
+    )
+    if warn and undefined:
+        groups: dict = {}
+        for o, sc, r in undefined:
+            groups.setdefault(r, []).append((o, sc, ""))
+        warnings.warn(
+            f"{horizon} scores: {undefined_message(groups)}", UndefinedScoreWarning, stacklevel=2
+        )
+    return Scores(
+        **values,
         horizon=horizon,
         initial=initial,
         n_scored=int(ys.shape[0]),
         skip=int(skip),
         output_names=names,
+        undefined=undefined,
     )
 
 
@@ -137,6 +250,7 @@ def compare(
     x0=None,
     init_samples: int | None = None,
     name: str = "",
+    warn: bool = True,
 ) -> Comparison:
     """Model output on `data` and its scores (MATLAB's `compare`), the horizon stated.
 
@@ -152,6 +266,7 @@ def compare(
       `init_samples` samples only, and those samples are not scored for *any* model
       (NARX networks then also skip them): the same information for every model class,
       which is how models of different classes should be ranked.
+    - `warn`: issue an `UndefinedScoreWarning` for undefined scores (see `Scores`).
 
     **Returns:** a `Comparison` whose `scores.horizon` and `scores.initial` say what was
     measured.
@@ -173,22 +288,58 @@ def compare(
         init = initial_label(x0, init_samples if isinstance(x0, str) and x0 == "estimate" else None)
         yhat = model.predict(data, horizon=horizon, x0=x0, init_samples=init_samples)
         skip = init_samples or 0
-    sc = score(data.y, yhat, horizon=label, initial=init, skip=skip, output_names=data.output_names)
+    if skip > data.n_samples - 2:
+        raise ValueError(
+            f"`data` ({data.source or 'record'}) has {data.n_samples} samples; scoring needs "
+            f"at least {skip + 2} (the first {skip} are initial samples, not scored)"
+        )
+    sc = score(
+        data.y,
+        yhat,
+        horizon=label,
+        initial=init,
+        skip=skip,
+        output_names=data.output_names,
+        warn=False,
+    )
+    if warn and sc.undefined:
+        groups: dict = {}
+        for o, k, r in sc.undefined:
+            groups.setdefault(r, []).append((o, k, ""))
+        who = f"{name}: " if name else ""
+        warnings.warn(
+            f"{who}{label} scores on {data.source or 'the data'}: {undefined_message(groups)}",
+            UndefinedScoreWarning,
+            stacklevel=2,
+        )
     return Comparison(yhat=yhat, scores=sc, name=name)
 
 
 def format_scores(comparisons: Sequence[Comparison], *, digits: int = 4) -> str:
-    """A plain-text table, one row per (model, output), the horizon and initial state named."""
+    """A plain-text table, one row per (model, output), the horizon and initial state named.
+
+    `n_scored` is the number of samples each score is computed on. An undefined score
+    (see `Scores.undefined`) shows as "n/a", its reason in a note below the table.
+    """
     cols = ("fit", "mean", "sd", "mae", "rmse", "nrmse_mean", "nrmse_range", "pearson", "spearman")
     head = (
         f"{'model':<14}{'output':<12}"
         + "".join(f"{c:>12}" for c in cols)
+        + f"{'n_scored':>10}"
         + "  horizon / initial state"
     )
     lines = [head, "-" * len(head)]
+    notes: dict = {}
     for c in comparisons:
         s = c.scores
         for i, out in enumerate(s.output_names):
-            vals = "".join(f"{float(np.asarray(getattr(s, k))[i]):>12.{digits}g}" for k in cols)
-            lines.append(f"{c.name:<14}{out:<12}{vals}  {s.horizon} / {s.initial}")
+            vals = ""
+            for k in cols:
+                v = s.value(k, i)
+                vals += f"{'n/a':>12}" if v is None else f"{v:>12.{digits}g}"
+                if v is None:
+                    notes.setdefault(s.reason(k, i), []).append((out, k, f"{c.name} {s.horizon}"))
+            lines.append(f"{c.name:<14}{out:<12}{vals}{s.n_scored:>10}  {s.horizon} / {s.initial}")
+    if notes:
+        lines.append("n/a: " + undefined_message(notes))
     return "\n".join(lines)

@@ -42,11 +42,16 @@ def fit_percent(y: Float[Array, "times ..."], yhat: Float[Array, "times ..."]) -
 
     100 is a perfect fit, 0 is no better than the mean, and it can be negative. (The paper
     quotes fits 0.530 and 0.728 as fractions, Sec. 3.1; this returns percent.)
+
+    For an output that is constant over the record ($\|y - \bar y\| = 0$) the fit is
+    undefined and this returns NaN for it (never $\pm\infty$; jit-safe); `score` and
+    `compare` report it as `None` with the reason.
     """
     y, yhat = _pair(y, yhat)
     num = jnp.linalg.norm(y - yhat, axis=0)
     den = jnp.linalg.norm(y - jnp.mean(y, axis=0), axis=0)
-    return 100.0 * (1.0 - num / den)
+    ok = den > 0
+    return jnp.where(ok, 100.0 * (1.0 - num / jnp.where(ok, den, 1.0)), jnp.nan)
 
 
 def mae(y, yhat) -> Array:

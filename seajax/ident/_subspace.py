@@ -275,5 +275,6 @@ def _kalman_gain(A, C, Q, S, R):
             return K, Re
     except (np.linalg.LinAlgError, ValueError):
         pass
-    K = S @ np.linalg.inv(Rr)
+    # pinv: an output that is exactly predicted (noise-free or constant: R = 0) gets K = 0
+    K = S @ np.linalg.pinv(Rr)
     return K, Rr

@@ -121,6 +121,10 @@ from ._tune.task import pso_lqr_task as pso_lqr_task
 # (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
 # tuning does not need, and `import seajax` stays about 0.3 s lighter.
 
+# --- errors and warnings (docs/errors.md) ---
+from ._io import OutputPathError as OutputPathError
+from ._precision import PrecisionWarning as PrecisionWarning
+
 # --- design (issue 7) ---
 from ._design.codesign import CoDesignResult as CoDesignResult
 from ._design.codesign import CoDesignTask as CoDesignTask

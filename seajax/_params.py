@@ -114,33 +114,20 @@ class SEAParams(eqx.Module):
     n_r: int = eqx.field(static=True, default=50)
 
     def __check_init__(self):
-        # Concrete values are checked at once; traced values (inside jit/vmap/grad)
-        # cannot be inspected and pass through.
-        for name in _POSITIVE + _NON_NEGATIVE + ("stroke_min", "stroke_max"):
-            value = getattr(self, name)
-            try:
-                v = np.asarray(value)
-            except Exception:  # a tracer
-                continue
-            if not np.all(np.isfinite(v)):
-                raise ValueError(f"SEAParams.{name} must be finite; got {_show(v)}")
-            if name in _POSITIVE and not np.all(v > 0):
-                raise ValueError(f"SEAParams.{name} must be > 0; got {_show(v)}")
-            if name in _NON_NEGATIVE and not np.all(v >= 0):
-                raise ValueError(f"SEAParams.{name} must be >= 0; got {_show(v)}")
+        # Concrete values are checked at once. Traced values (inside jit/vmap/grad) cannot
+        # be read here, and an `eqx.error_if` made here would be dead code (its output
+        # cannot replace the field), so they pass through: `simulate`, `integrate` and
+        # `linear_model` check them at run time (`check_params`).
+        concrete = [(name, getattr(self, name)) for name in _CHECKED]
+        concrete = [(name, value) for name, value in concrete if _concrete(value)]
+        if concrete:
+            _check_concrete(concrete)
         if not isinstance(self.n_r, int) or self.n_r <= 0:
             raise ValueError(f"SEAParams.n_r must be a positive int; got {self.n_r!r}")
-        try:
-            lo, hi = np.asarray(self.stroke_min), np.asarray(self.stroke_max)
-        except Exception:
-            return
-        if not np.all(lo < hi):
-            raise ValueError(
-                f"SEAParams.stroke_min must be < stroke_max; got {_show(lo)} and {_show(hi)}"
-            )
-        eff = np.asarray(self.efficiency) if _concrete(self.efficiency) else None
-        if eff is not None and not np.all(eff <= 1):
-            raise ValueError(f"SEAParams.efficiency must be in (0, 1]; got {_show(eff)}")
+        if _concrete(self.stroke_min) and _concrete(self.stroke_max):
+            problem = _stroke_violation(np.asarray(self.stroke_min), np.asarray(self.stroke_max))
+            if problem:
+                raise ValueError(problem)
 
     @property
     def m_out(self) -> Array:
@@ -175,6 +162,170 @@ def _field_names() -> list[str]:
     import dataclasses
 
     return [f.name for f in dataclasses.fields(SEAParams)]
+
+
+_CHECKED = _POSITIVE + _NON_NEGATIVE + ("stroke_min", "stroke_max")
+# What each kind of field must be, for the messages of the run-time (traced) checks.
+_RULE = {
+    **{name: "finite and > 0" for name in _POSITIVE},
+    **{name: "finite and >= 0" for name in _NON_NEGATIVE},
+    "efficiency": "finite and in (0, 1]",
+    "stroke_min": "finite",
+    "stroke_max": "finite",
+}
+# The fields each model reads (checked at run time where that model is built or run).
+LINEAR_FIELDS = ("m1", "m2", "m3", "k", "c1", "c2")
+ROTOR_FIELDS = ("lead", "efficiency", "rotor_inertia", "rotor_friction")
+
+
+def _violation(name: str, v: np.ndarray) -> str | None:
+    """The eager message for a concrete field value that breaks its rule, else None."""
+    if not np.all(np.isfinite(v)):
+        return f"SEAParams.{name} must be finite; got {_show(v)}"
+    if name in _POSITIVE and not np.all(v > 0):
+        return f"SEAParams.{name} must be > 0; got {_show(v)}"
+    if name in _NON_NEGATIVE and not np.all(v >= 0):
+        return f"SEAParams.{name} must be >= 0; got {_show(v)}"
+    if name == "efficiency" and not np.all(v <= 1):
+        return f"SEAParams.efficiency must be in (0, 1]; got {_show(v)}"
+    return None
+
+
+def _stroke_violation(lo: np.ndarray, hi: np.ndarray) -> str | None:
+    if not np.all(lo < hi):
+        return f"SEAParams.stroke_min must be < stroke_max; got {_show(lo)} and {_show(hi)}"
+    return None
+
+
+def _traced_bad(name: str, v) -> Array:
+    """Traced predicate: True where the field breaks its rule (the rule of `_violation`)."""
+    bad = ~jnp.isfinite(v)
+    if name in _POSITIVE:
+        bad = bad | ~(v > 0)
+    if name in _NON_NEGATIVE:
+        bad = bad | ~(v >= 0)
+    if name == "efficiency":
+        bad = bad | ~(v <= 1)
+    return bad
+
+
+def _is_traced(x) -> bool:
+    import jax
+
+    return isinstance(x, jax.core.Tracer)
+
+
+def require_unbatched(params, where: str) -> None:
+    """Raise a `ValueError` when `params` carries batch axes (`where` takes one actuator).
+
+    Shapes are static, so this check holds under `jit`; under `jax.vmap` the fields
+    are scalars and it passes.
+    """
+    if not isinstance(params, SEAParams):
+        raise TypeError(f"`params` must be a SEAParams; got {type(params).__name__}")
+    shapes = {name: tuple(jnp.shape(getattr(params, name))) for name in _ARRAY_FIELDS}
+    batched = {name: shape for name, shape in shapes.items() if shape != ()}
+    if not batched:
+        return
+    if len(batched) == len(shapes) and len(set(batched.values())) == 1:
+        shape = next(iter(batched.values()))
+        which = f"every field ({', '.join(list(batched)[:3])}, ...) has shape {shape}"
+    else:
+        listed = ", ".join(f"{name} {shape}" for name, shape in batched.items())
+        which = f"field(s) {listed} have a leading batch axis"
+    lead = sorted({shape[0] for shape in batched.values()})
+    if len(lead) > 1:
+        which += (
+            f"; their batch sizes differ ({', '.join(map(str, lead))}), so they are not one batch"
+        )
+    elif len(set(batched.values())) > 1:
+        which += f"; their shapes differ ({', '.join(map(str, sorted(set(batched.values()))))})"
+    raise ValueError(
+        f"`params` is batched: {where} takes one actuator (every SEAParams field a scalar), "
+        f"but {which}. To run a batch, use `jax.vmap`: "
+        f"`jax.vmap(lambda p: {where}(p, ...))(batch)` with `batch = SEAParams.stack([...])` "
+        "(every field batched alike), or sweep one field with "
+        f"`jax.vmap(lambda k: {where}(params.replace(k=k), ...))(ks)`."
+    )
+
+
+def check_params(params, x, fields=None):
+    """Check `params`' `fields` (default: all) where they are used; returns `x`.
+
+    Concrete fields that break their rule (also ones that skipped `SEAParams.__init__`,
+    e.g. made by `jax.tree_util.tree_map` or an optimiser update) raise a `ValueError`
+    at once, as on construction. Traced fields (under `jit`/`vmap`/`grad`) get one
+    `eqx.branched_error_if` on `x`, which raises at run time naming the first bad
+    field; thread the returned `x` into the computation, or the check is removed as
+    dead code. Gradients pass through unchanged. Expects unbatched `params`
+    (`require_unbatched` first).
+    """
+    preds, msgs = param_conditions(params, fields)
+    if not preds:
+        return x
+    import equinox as eqx
+
+    bad = jnp.stack(preds)
+    # the first bad field names the message (argmax of a bool vector is its first True)
+    return eqx.branched_error_if(x, jnp.any(bad), jnp.argmax(bad), msgs)
+
+
+def param_conditions(params, fields=None) -> tuple[list, list[str]]:
+    """The eager part of `check_params` (raises for concrete fields), and the traced
+    predicates (True: bad) with their messages, for a caller to fold into its own one
+    run-time check."""
+    fields = _CHECKED if fields is None else tuple(fields)
+    values = [getattr(params, name) for name in fields]
+    traced = [_is_traced(v) for v in values]
+    concrete = [(n, v) for n, v, t in zip(fields, values, traced) if not t]
+    if concrete:
+        _check_concrete(concrete)
+    preds, msgs = [], []
+    for name, value, is_traced in zip(fields, values, traced):
+        if is_traced:
+            preds.append(jnp.any(_traced_bad(name, value)))
+            msgs.append(
+                f"SEAParams.{name} must be {_RULE[name]}; the value is traced (jit, vmap "
+                "or grad), so this was checked at run time"
+            )
+    if "stroke_min" in fields and "stroke_max" in fields:
+        lo, hi = params.stroke_min, params.stroke_max
+        if _is_traced(lo) or _is_traced(hi):
+            preds.append(jnp.any(~(jnp.asarray(lo) < jnp.asarray(hi))))
+            msgs.append(
+                "SEAParams.stroke_min must be < stroke_max; the values are traced (jit, "
+                "vmap or grad), so this was checked at run time"
+            )
+        else:
+            problem = _stroke_violation(np.asarray(lo), np.asarray(hi))
+            if problem:
+                raise ValueError(problem)
+    return preds, msgs
+
+
+def _check_concrete(named_values) -> None:
+    """The rules of `_violation` on concrete fields, vectorised (it runs on every call of
+    `simulate`/`linear_model`); the per-field messages only when one fails."""
+    try:
+        v = np.array([np.asarray(value, dtype=np.float64) for _, value in named_values])
+    except (TypeError, ValueError):  # not scalars: field by field
+        v = None
+    if v is not None and v.ndim == 1:
+        names = [name for name, _ in named_values]
+        pos = np.array([n in _POSITIVE for n in names])
+        nonneg = np.array([n in _NON_NEGATIVE for n in names])
+        eff = np.array([n == "efficiency" for n in names])
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(v) & (~pos | (v > 0)) & (~nonneg | (v >= 0)) & (~eff | (v <= 1))
+        if ok.all():
+            return
+    for name, value in named_values:
+        problem = _violation(name, np.asarray(value))
+        if problem:
+            raise ValueError(problem)
+
+
+_ARRAY_FIELDS = tuple(name for name in _field_names() if name != "n_r")
 
 
 def _concrete(x) -> bool:

@@ -180,7 +180,7 @@ def test_simulate_argument_errors():
         seajax.simulate(P, lambda t: jnp.zeros(2), ts, method="exact")
     with pytest.raises(ValueError, match="`method` must be 'diffrax' or 'exact'"):
         seajax.simulate(P, jnp.zeros(2), ts, method="rk4")
-    with pytest.raises(ValueError, match="`ts` must be a 1-D array"):
+    with pytest.raises(ValueError, match="`ts` must be a non-empty 1-D array"):
         seajax._plant.simulate.integrate(lambda t, x, a: x, jnp.zeros(1), jnp.zeros((2, 2)))
 
 

@@ -274,3 +274,122 @@ def test_lyapunov_solvers_match_scipy():
     )
     with pytest.raises(ValueError, match="`q` must have shape"):
         solve_continuous_lyapunov(a, np.eye(3))
+
+
+def _dare_rel_residual(X, A, B, Q, R):
+    """The relative DARE residual of `dare`'s doc, in NumPy."""
+    M = B.T @ X @ A
+    MK = M.T @ np.linalg.solve(R + B.T @ X @ B, M)
+    F = A.T @ X @ A - X - MK + Q
+    scale = np.linalg.norm(Q) + np.linalg.norm(X) + np.linalg.norm(A.T @ X @ A) + np.linalg.norm(MK)
+    return np.linalg.norm(F) / scale
+
+
+def _ill_conditioned_dare():
+    # an unstable mode reached only through a 1e-2 input gain, weights over 20 decades:
+    # cond(X) about 7e9
+    A = np.array([[1.1, 1.0, 0.0], [0.0, 0.9, 1.0], [0.0, 0.0, 0.5]])
+    B = np.array([[1e-2], [0.0], [1.0]])
+    Q = np.diag([1.0, 1 / 3e10, 3e10])
+    return A, B, Q, np.eye(1)
+
+
+def test_dare_newton_refinement_on_ill_conditioned_problem():
+    A, B, Q, R = _ill_conditioned_dare()
+    Xs = sl.solve_discrete_are(A, B, Q, R)
+    assert 1e9 < np.linalg.cond(Xs) < 1e11
+    res_scipy = _dare_rel_residual(Xs, A, B, Q, R)
+    assert res_scipy < 1e-10
+    sol = dare(A, B, Q, R)  # throw=True: raised "no convergence" before the refinement
+    X = np.asarray(sol.X)
+    res = _dare_rel_residual(X, A, B, Q, R)
+    assert res < 1e-10 and res <= 10 * res_scipy
+    assert float(sol.residual) < 1e-10
+    assert bool(sol.ok) and bool(sol.stable)
+    assert _rel(X, Xs) < 1e-8  # both backward stable: agree to about cond(X) * eps
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ np.asarray(sol.K)))) < 1
+    # the Hewer step: the doubling alone stops near 1e-9, one Stein solve reaches ~1e-16
+    raw = dare(A, B, Q, R, newton_steps=0, throw=False)
+    assert float(sol.residual) < 1e-3 * float(raw.residual)
+    assert _rel(sol.X, Xs) < _rel(raw.X, Xs)
+
+
+def test_gauss_jordan_keeps_digits_with_large_pivots():
+    # the small solves (`R + B^T X B`, `R^-1`, the doubling's `I + G H`) of badly scaled
+    # problems: a swap or a normalisation by differences lost eps * |pivot| relative
+    from seajax._control.riccati import _gauss_jordan
+
+    rng = np.random.default_rng(5)
+    for m in (1, 2, 3, 4):
+        M = rng.normal(size=(20, m, m)) + 3 * np.eye(m)
+        M = M * 10.0 ** rng.uniform(-6, 10, size=(20, 1, 1))  # well conditioned, large scale
+        rhs = rng.normal(size=(20, m, 2)) * 1e10
+        x, logdet = _gauss_jordan(jnp.asarray(M), jnp.asarray(rhs))
+        xs = np.linalg.solve(M, rhs)
+        err = np.linalg.norm(np.asarray(x) - xs, axis=(1, 2)) / np.linalg.norm(xs, axis=(1, 2))
+        assert err.max() < 1e-13 * np.linalg.cond(M).max(), m
+        np.testing.assert_allclose(logdet, np.linalg.slogdet(M)[1], rtol=1e-13, atol=1e-12)
+    x, _ = _gauss_jordan(jnp.array([[3.6e10 + 1.0]]), jnp.array([[1e10, 2e10]]))
+    np.testing.assert_allclose(x, [[1e10 / (3.6e10 + 1.0), 2e10 / (3.6e10 + 1.0)]], rtol=1e-15)
+
+
+def test_dare_newton_refinement_with_tiny_r():
+    # well-conditioned X (cond about 7) but R = 5e-6: the doubling alone leaves 4e-7
+    A = np.array([[0.56129046, 0.30706463], [0.28694661, 0.87801236]])
+    B = np.array([[0.56827513], [-1.22121516]])
+    Q = np.diag([5.44969529e04, 3.19704013e-03])
+    R = np.array([[4.6693644e-06]])
+    Xs = sl.solve_discrete_are(A, B, Q, R)
+    sol = dare(A, B, Q, R)
+    assert float(sol.residual) < 1e-12
+    assert _rel(sol.X, Xs) < 1e-10
+    K = seajax.dlqr(A, B, Q, R).K
+    np.testing.assert_allclose(K, np.linalg.solve(R + B.T @ Xs @ B, B.T @ Xs @ A), rtol=1e-9)
+
+
+def test_dare_refinement_keeps_gradients_and_vmap():
+    A, B, Q, R = _ill_conditioned_dare()
+    f = jax.jit(jax.vmap(lambda q: dare(A, B, Q * q, R, throw=False)))
+    sol = f(jnp.array([1.0, 2.0]))
+    assert np.asarray(sol.ok).tolist() == [True, True]
+    assert float(jnp.max(sol.residual)) < 1e-10
+
+
+def _closed_loop_stable(A, B, K, discrete=False):
+    ev = np.linalg.eigvals(np.asarray(A) - np.asarray(B) @ np.asarray(K))
+    return bool(np.all(np.abs(ev) < 1)) if discrete else bool(np.all(ev.real < 0))
+
+
+def test_care_stable_flag_is_computed_after_the_newton_polish():
+    # one sign step only: the sign iterate fails the subspace certificate, the Newton
+    # polish reaches the stabilising solution (residual ~1e-17): `stable` must say so
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    Q, R = np.eye(2), np.eye(1)
+    Xs = sl.solve_continuous_are(A, B, Q, R)
+    for steps in (3, 6):
+        sol = care(A, B, Q, R, max_iter=1, newton_steps=steps, throw=False)
+        assert _rel(sol.X, Xs) < 1e-12
+        assert _closed_loop_stable(A, B, sol.K)
+        assert bool(sol.stable)
+        res = seajax.lqr(A, B, Q, R, max_iter=1, newton_steps=steps, throw=False)
+        assert bool(res.stable) and bool(res.solution.stable)
+    # without polishing the flag describes the sign iterate itself (not certified)
+    assert not bool(care(A, B, Q, R, max_iter=1, newton_steps=0, throw=False).stable)
+
+
+def test_stable_flag_agrees_with_eigenvalues_of_returned_gain():
+    # over a batch of random designs and truncated iterations, `stable` never claims a
+    # stable closed loop that is not (the certificate may only err on the safe side)
+    rng = np.random.default_rng(11)
+    for discrete in (False, True):
+        fn = dare if discrete else care
+        for max_iter, steps in ((1, 2), (2, 1), (60, 1)):
+            for _ in range(6):
+                A, B, Q, R, S = _random_system(int(rng.integers(1 << 30)), 3, 1, discrete)
+                sol = fn(A, B, Q, R, max_iter=max_iter, newton_steps=steps, throw=False)
+                truth = _closed_loop_stable(A, B, sol.K, discrete)
+                if bool(sol.stable):
+                    assert truth, (discrete, max_iter, steps)
+                if max_iter == 60:
+                    assert bool(sol.stable) == truth

@@ -23,6 +23,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from jaxtyping import Array, Bool, Complex, Float, Int
 
+from .._precision import warn_if_float32
 from .exact_cost import care_batched
 from .lqr import augment_integral
 
@@ -111,6 +112,7 @@ def lqr_batched(
 
     **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
     """
+    warn_if_float32("lqr_batched")
     A = jnp.asarray(A)
     if not jnp.issubdtype(A.dtype, jnp.inexact):
         A = A.astype(jnp.result_type(float))
@@ -120,6 +122,13 @@ def lqr_batched(
         name: _batch_size_of(x, name, 2) for name, x in (("A", A), ("B", B), ("Q", Q), ("R", R))
     }
     batched = {k: v for k, v in sizes.items() if v is not None}
+    for name, size in batched.items():
+        if size == 0:
+            shape = jnp.shape({"A": A, "B": B, "Q": Q, "R": R}[name])
+            raise ValueError(
+                f"`{name}` has 0 designs (shape {shape}): the batch is empty; lqr_batched "
+                "needs at least one design"
+            )
     if len(set(batched.values())) > 1:
         raise ValueError(f"batch sizes of the arguments differ: {batched}")
     n_batch = next(iter(batched.values()), 1)
@@ -139,8 +148,14 @@ def lqr_batched(
         raise ValueError(f"`Q` must have shape (..., {n}, {n}){what}; got {Q.shape}")
     if R.shape[-2:] != (m, m):
         raise ValueError(f"`R` must have shape (..., {m}, {m}); got {R.shape}")
-    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
-        raise ValueError(f"`batch_size` must be a positive int or None; got {batch_size!r}")
+    if batch_size is not None:
+        if (
+            not isinstance(batch_size, int | np.integer)
+            or isinstance(batch_size, bool | np.bool_)
+            or batch_size < 1
+        ):
+            raise ValueError(f"`batch_size` must be a positive int or None; got {batch_size!r}")
+        batch_size = int(batch_size)
     args = [jnp.broadcast_to(x, (n_batch,) + x.shape[-2:]) for x in (A, B, Q, R)]
     if mesh is None and len(jax.devices()) > 1:
         mesh = Mesh(np.asarray(jax.devices()), ("designs",))

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Complex, Float
 
-from .riccati import RiccatiSolution, care, dare
+from .riccati import RiccatiSolution, _check_finite, care, dare
 
 __all__ = ["LQRResult", "lqr", "dlqr", "reference_feedforward", "augment_integral"]
 
@@ -97,24 +97,34 @@ def augment_integral(
     return Aa, Ba
 
 
-def _prepare(A, B, Q, R, integral_action, discrete):
+def _prepare(A, B, Q, R, N, integral_action, discrete, throw):
     A = jnp.asarray(A)
     if not jnp.issubdtype(A.dtype, jnp.inexact):
         A = A.astype(jnp.result_type(float))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"`A` must be a square 2-D array; got shape {A.shape}")
     B = jnp.asarray(B, dtype=A.dtype)
-    if B.ndim == 1:
+    shape_b = B.shape
+    if B.ndim == 1 and B.shape[0] == A.shape[0]:
         B = B[:, None]
     if B.ndim != 2 or B.shape[0] != A.shape[0]:
-        raise ValueError(f"`B` must have shape (n_x, n_u) = ({A.shape[0]}, n_u); got {B.shape}")
+        raise ValueError(f"`B` must have shape (n_x, n_u) = ({A.shape[0]}, n_u); got {shape_b}")
+    if throw:  # before the augmentation, so that the message names the user's argument
+        _check_finite(A=A, B=B, Q=Q, R=R, N=N, integral_action=integral_action)
     if integral_action is not None:
         A, B = augment_integral(A, B, integral_action, discrete=discrete)
+    what = " (augmented with the integrators)" if integral_action is not None else ""
     Q = jnp.atleast_2d(jnp.asarray(Q, dtype=A.dtype))
     if Q.shape != A.shape:
-        what = " (augmented with the integrators)" if integral_action is not None else ""
         raise ValueError(f"`Q` must have shape {A.shape}{what}; got {Q.shape}")
-    return A, B, Q, jnp.atleast_2d(jnp.asarray(R, dtype=A.dtype))
+    if N is not None:
+        N = jnp.asarray(N, dtype=A.dtype)
+        want = (A.shape[0], B.shape[1])
+        if N.shape != want:
+            raise ValueError(
+                f"`N` (cross weight) must have shape (n_s, n_u) = {want}{what}; got {N.shape}"
+            )
+    return A, B, Q, jnp.atleast_2d(jnp.asarray(R, dtype=A.dtype)), N
 
 
 def lqr(
@@ -144,8 +154,15 @@ def lqr(
 
     **Returns:** `LQRResult` (`K, S, E = lqr(...)`). jit/vmap/grad pass through `K` and
     `S` (implicit differentiation of the CARE).
+
+    **Raises:** `ValueError` for bad shapes (naming the argument and the shape received);
+    with `throw=True` and concrete arguments, `ValueError` for NaN or inf entries in `A`,
+    `B`, `Q`, `R`, `N` or `integral_action` or an `R` that is not positive definite, and
+    the `RuntimeError` of `care` for a failed solve. Under `jit` with `throw=True` the
+    failure raises at run time whichever of `K`, `S`, `A_cl` is used; with `throw=False`
+    read `ok`.
     """
-    A, B, Q, R = _prepare(A, B, Q, R, integral_action, discrete=False)
+    A, B, Q, R, N = _prepare(A, B, Q, R, N, integral_action, discrete=False, throw=throw)
     sol = care(
         A, B, Q, R, N, max_iter=max_iter, tol=tol, newton_steps=newton_steps,
         linsolve=linsolve, throw=throw,
@@ -163,6 +180,7 @@ def dlqr(
     integral_action: Float[Array, "n_i n_x"] | None = None,
     max_iter: int = 60,
     tol: float = 1e-13,
+    newton_steps: int = 1,
     linsolve: str = "auto",
     throw: bool = True,
 ) -> LQRResult:
@@ -170,10 +188,15 @@ def dlqr(
 
     Solves the DARE with `dare`; $K = (R + B^T S B)^{-1}(B^T S A + N^T)$, `u_k = -K x_k`.
     `integral_action=C` augments with $\xi_{k+1} = \xi_k + C x_k$ (python-control).
-    Returns an `LQRResult` (`E`: eigenvalues of `A - B K`, inside the unit circle).
+    `max_iter`, `tol`, `newton_steps` (Hewer steps after the doubling), `linsolve`,
+    `throw`: see `dare`. Returns an `LQRResult` (`E`: eigenvalues of `A - B K`, inside the
+    unit circle). Errors as `lqr`.
     """
-    A, B, Q, R = _prepare(A, B, Q, R, integral_action, discrete=True)
-    sol = dare(A, B, Q, R, N, max_iter=max_iter, tol=tol, linsolve=linsolve, throw=throw)
+    A, B, Q, R, N = _prepare(A, B, Q, R, N, integral_action, discrete=True, throw=throw)
+    sol = dare(
+        A, B, Q, R, N, max_iter=max_iter, tol=tol, newton_steps=newton_steps,
+        linsolve=linsolve, throw=throw,
+    )  # fmt: skip
     return LQRResult(K=sol.K, S=sol.X, A_cl=A - B @ sol.K, solution=sol, discrete=True)
 
 

@@ -13,7 +13,7 @@ LAPACK deadlock hazard of jaxlib 0.10 is handled by the XLA flag (`seajax/_xla.p
 - `care`: matrix sign function of the Hamiltonian with determinant scaling
   (Byers 1987; Kenney & Laub 1995), optional Newton-Kleinman polishing steps.
 - `dare`: the structured doubling algorithm (Chu, Fan & Lin 2005), quadratically
-  convergent, no inverse of `A` needed.
+  convergent, no inverse of `A` needed, optional Newton (Hewer 1971) polishing steps.
 - Gradients: implicit differentiation through a `jax.custom_jvp`. Differentiating the
   residual $F(X, \theta) = 0$ gives one Lyapunov (CARE) or Stein (DARE) equation in the
   closed-loop matrix for the tangent $\dot X$; reverse mode transposes it into the one
@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
+
+from .._precision import warn_if_float32
 
 __all__ = [
     "RiccatiSolution",
@@ -58,19 +60,23 @@ def _gauss_jordan(M: Array, rhs: Array) -> tuple[Array, Array]:
     idx = jnp.arange(m)
     logdet = jnp.zeros(M.shape[:-2], dtype)
     for k in range(m):
+        ek = idx == k  # (m,)
         col = aug[..., :, 0]
         score = jnp.where(idx >= k, jnp.abs(col), -1.0)
         p = jnp.argmax(score, axis=-1)
-        onep = (idx == p[..., None]).astype(dtype)  # (..., m)
-        ek = (idx == k).astype(dtype)  # (m,)
-        rowp = jnp.sum(onep[..., :, None] * aug, axis=-2)
+        onep = idx == p[..., None]  # (..., m)
+        rowp = jnp.sum(jnp.where(onep[..., :, None], aug, 0.0), axis=-2)
         rowk = aug[..., k, :]
-        aug = aug + (ek[:, None] - onep[..., :, None]) * (rowp - rowk)[..., None, :]
+        # row swap and pivot-row normalisation by selection, not by adding differences:
+        # `rowk + (rowp - rowk)` or `rowp - (piv - 1) rowp / piv` lose eps * |piv| relative
+        # (1e-6 for a pivot of 1e10, as `R + B^T X B` of an ill-conditioned DARE)
+        aug = jnp.where(onep[..., :, None], rowk[..., None, :], aug)
         piv = rowp[..., 0]
         logdet = logdet + jnp.log(jnp.abs(piv))
         row = rowp / piv[..., None]
-        colk = aug[..., :, 0]
-        aug = aug - (colk - ek)[..., :, None] * row[..., None, :]
+        colk = jnp.where(ek, 0.0, aug[..., :, 0])
+        aug = aug - colk[..., :, None] * row[..., None, :]
+        aug = jnp.where(ek[:, None], row[..., None, :], aug)
         aug = aug[..., :, 1:]  # the pivot column is now e_k: drop it
     return aug, logdet
 
@@ -320,6 +326,49 @@ def _is_traced(*xs) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in xs)
 
 
+def _check_finite(**arrays) -> None:
+    """Eager check: `ValueError` naming the first concrete argument with NaN or inf entries.
+
+    Traced arguments (and `None`) are skipped: under `jit`/`vmap` a non-finite input is a
+    traced status instead (`converged` and `ok` are `False`).
+    """
+    for name, M in arrays.items():
+        if M is None or _is_traced(M):
+            continue
+        a = np.asarray(M)
+        mask = ~np.isfinite(a)
+        if mask.any():
+            where = tuple(int(i) for i in np.unravel_index(np.argmax(mask), a.shape))
+            raise ValueError(
+                f"`{name}` has NaN or inf entries ({int(mask.sum())} of {a.size}, the first "
+                f"{a[where]} at index {where}); got shape {a.shape}"
+            )
+
+
+def _all_finite(*arrays) -> Array:
+    """Traced: all entries of all `arrays` are finite."""
+    ok = jnp.asarray(True)
+    for M in arrays:
+        ok = ok & jnp.all(jnp.isfinite(M))
+    return ok
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+
+def _check_iteration_args(max_iter=1, newton_steps=0, tol=0.0, residual_tol=1.0) -> None:
+    """`ValueError` naming a bad iteration setting (all static)."""
+    if not _is_int(max_iter) or max_iter < 1:
+        raise ValueError(f"`max_iter` must be a positive int; got {max_iter!r}")
+    if not _is_int(newton_steps) or newton_steps < 0:
+        raise ValueError(f"`newton_steps` must be a non-negative int; got {newton_steps!r}")
+    if not isinstance(tol, int | float | np.integer | np.floating) or not tol >= 0:
+        raise ValueError(f"`tol` must be a non-negative number; got {tol!r}")
+    if not isinstance(residual_tol, int | float | np.integer | np.floating) or not residual_tol > 0:
+        raise ValueError(f"`residual_tol` must be positive; got {residual_tol!r}")
+
+
 # --------------------------------------------------------------------------------------
 # CARE
 # --------------------------------------------------------------------------------------
@@ -373,13 +422,47 @@ def _sign_care(A, B, Q, R, S, max_iter, tol, linsolve):
     Nls = jnp.concatenate([W11 + I, W21], axis=0)
     Qm, Rm = jnp.linalg.qr(Mls, mode="reduced")
     X = _sym(-jax.lax.linalg.triangular_solve(Rm, Qm.T @ Nls, left_side=True, lower=False))
-    # n eigenvalues of H on each side (trace of the sign = #right - #left half plane)
-    # and [I; X] in the stable eigenspace => eig(A - G X) = stable eigenvalues of H
-    IX = jnp.concatenate([I, X], axis=0)
-    sub_res = _fro(W @ IX + IX) / _fro(IX)
-    stable = (jnp.abs(jnp.trace(W)) < 0.5) & (sub_res < 1e-6)
+    stable = _sign_certificate(W, X)
     info = jnp.stack([k.astype(H.dtype), delta, stable.astype(H.dtype)])
-    return X, info
+    return X, info, W
+
+
+def _sign_certificate(W, X):
+    """`A - G X` is Hurwitz, read from the sign `W` of the Hamiltonian (no eigen-decomposition).
+
+    n eigenvalues of H on each side (trace of the sign = #right - #left half plane) and
+    [I; X] in the stable eigenspace => eig(A - G X) = stable eigenvalues of H.
+    """
+    n = X.shape[0]
+    IX = jnp.concatenate([jnp.eye(n, dtype=X.dtype), X], axis=0)
+    sub_res = _fro(W @ IX + IX) / _fro(IX)
+    return (jnp.abs(jnp.trace(W)) < 0.5) & (sub_res < 1e-6)
+
+
+def _lyapunov_certificate(Ac, discrete, linsolve):
+    r"""`True` iff `Ac` is stable (Hurwitz, or Schur when `discrete`), by Lyapunov's theorem:
+    $A_c^T P + P A_c = -I$ (or $A_c^T P A_c - P = -I$) has a positive definite solution.
+
+    One symmetric Kronecker solve (the size of a Newton step's) and a leading-minors test.
+    """
+    n = Ac.shape[0]
+    op = _stein_op(Ac) if discrete else _lyap_op(Ac)
+    P = _solve_sym_operator(op, -jnp.eye(n, dtype=Ac.dtype), linsolve)
+    finite = jnp.all(jnp.isfinite(P))
+    P = jnp.where(finite, _sym(P), jnp.eye(n, dtype=P.dtype))
+    return finite & _leading_minors_positive(P)
+
+
+def _polished_stable(cheap, Ac, discrete, linsolve):
+    """Stability of the returned closed loop `Ac` after polishing: the solver's own
+    certificate `cheap` (evaluated for the returned `X`), else the Lyapunov test of `Ac`
+    (a `lax.cond`: skipped where `cheap` holds, unless batched by `vmap`)."""
+    return jax.lax.cond(
+        cheap,
+        lambda a: jnp.asarray(True),
+        lambda a: _lyapunov_certificate(a, discrete, linsolve) & jnp.all(jnp.isfinite(a)),
+        Ac,
+    )
 
 
 def _newton_kleinman(X, A, B, Q, R, S, steps, linsolve):
@@ -395,8 +478,13 @@ def _newton_kleinman(X, A, B, Q, R, S, steps, linsolve):
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7, 8))
 def _care_core(A, B, Q, R, S, max_iter, tol, newton_steps, linsolve):
-    X, info = _sign_care(A, B, Q, R, S, max_iter, tol, linsolve)
-    X = _newton_kleinman(X, A, B, Q, R, S, newton_steps, linsolve)
+    X, info, W = _sign_care(A, B, Q, R, S, max_iter, tol, linsolve)
+    if newton_steps > 0:
+        X = _newton_kleinman(X, A, B, Q, R, S, newton_steps, linsolve)
+        # certify the returned (polished) X, not the sign iterate
+        Ac = A - B @ _solve(R, (X @ B + S).T, linsolve)
+        stable = _polished_stable(_sign_certificate(W, X), Ac, False, linsolve)
+        info = info.at[2].set(stable.astype(info.dtype))
     return X, info
 
 
@@ -444,8 +532,11 @@ def care(
     $H$). `newton_steps` Newton-Kleinman steps (one Lyapunov solve each, default 1) polish
     `X`: residuals about 1e-15 instead of 1e-10 (the sign function alone loses digits on
     nearly uncontrollable pairs); `newton_steps=0` is about 1.3-1.5x faster for large
-    batches (residual <= 4e-11 over the PSO task's box). Gradients (`jax.grad`,
-    `jax.jvp`, under `vmap`) by implicit differentiation.
+    batches (residual <= 4e-11 over the PSO task's box). After polishing, `stable`
+    describes the returned `X` and `K`: the subspace certificate for the polished `X`,
+    else (where it fails) the Lyapunov test of the returned closed loop,
+    $A_c^T P + P A_c = -I$ with $P \succ 0$. Gradients (`jax.grad`, `jax.jvp`, under
+    `vmap`) by implicit differentiation.
 
     **Arguments:** `A` `(n, n)`, `B` `(n, m)`, `Q` `(n, n)` and `R` `(m, m)` (symmetric
     parts used), `S` `(n, m)` cross weight (python-control's `N`). Keyword-only:
@@ -457,15 +548,24 @@ def care(
     **Returns:** a `RiccatiSolution`. `residual` is
     $\|F(X)\|_F / (\|Q\|_F + 2\|A^T X\|_F + \|X G X\|_F)$.
 
-    **Raises** (with `throw=True`): `ValueError` for bad shapes or an `R` that is not
-    positive definite; `RuntimeError` naming the failed condition: `(A, B)` not
-    stabilisable, `(A, Q)` not detectable (an unobservable mode on the imaginary axis),
-    or no convergence.
+    **Raises:** `ValueError` for bad shapes or bad iteration settings (always); with
+    `throw=True` and concrete arguments, `ValueError` for NaN or inf entries (naming the
+    argument) or an `R` that is not positive definite, and `RuntimeError` naming the
+    failed condition: `(A, B)` not stabilisable, `(A, Q)` not detectable (an unobservable
+    mode on the imaginary axis), or no convergence. Traced (`jit`) with `throw=True`: the
+    check is tied to every array of the result (`eqx.error_if`), so the failure raises at
+    run time whichever output is used. With `throw=False` nothing is raised for values:
+    a failed or non-finite design has `ok = False` (`converged = False` for non-finite
+    inputs).
     """
+    warn_if_float32("care")
     A, B, Q, R, S = _check_are_args(A, B, Q, R, S)
     linsolve = _check_linsolve(linsolve)
-    if not _is_traced(R) and throw:
-        _check_r_numpy(np.asarray(R), "R")
+    _check_iteration_args(max_iter, newton_steps, tol, residual_tol)
+    if throw:
+        _check_finite(A=A, B=B, Q=Q, R=R, S=S)
+        if not _is_traced(R):
+            _check_r_numpy(np.asarray(R), "R")
     sol = _care_jit(
         A, B, Q, R, S, int(max_iter), float(tol), int(newton_steps), float(residual_tol), linsolve
     )
@@ -482,7 +582,9 @@ def _care_jit(A, B, Q, R, S, max_iter, tol, newton_steps, residual_tol, linsolve
     scale = _fro(Q) + 2 * _fro(A.T @ X) + _fro(XBS @ K)
     rel = jax.lax.stop_gradient(_fro(res) / jnp.where(scale > 0, scale, 1.0))
     finite = jnp.all(jnp.isfinite(X))
-    converged = (info[1] <= max(tol, 1e-6)) & (rel <= residual_tol) & finite
+    # a non-finite input is never a converged solve, even where X came out finite
+    inputs_finite = _all_finite(A, B, Q, R, S)
+    converged = (info[1] <= max(tol, 1e-6)) & (rel <= residual_tol) & finite & inputs_finite
     return RiccatiSolution(
         X=X,
         K=K,
@@ -534,15 +636,48 @@ def _sda_dare(A, B, Q, R, S, max_iter, tol, linsolve):
     return X, info
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7))
-def _dare_core(A, B, Q, R, S, max_iter, tol, linsolve):
-    return _sda_dare(A, B, Q, R, S, max_iter, tol, linsolve)
+def _dare_gain(X, A, B, R, S, linsolve):
+    return _solve(R + B.T @ X @ B, B.T @ X @ A + S.T, linsolve)
+
+
+def _hewer(X, A, B, Q, R, S, steps, linsolve):
+    r"""Newton steps on the DARE (Hewer 1971), the discrete Newton-Kleinman: with
+    $K = K(X)$ and $A_c = A - BK$, solve the Stein equation $A_c^T \Delta A_c - \Delta = -F(X)$
+    ($F$ the DARE residual, $\Delta \mapsto A_c^T\Delta A_c - \Delta$ its derivative) and
+    take $X + \Delta$. A step is kept only where it is finite and does not increase
+    $\|F\|_F$, so a solution already at the rounding floor is left as it is.
+    """
+    F = _dare_residual(X, A, B, Q, R, S, linsolve)
+    for _ in range(steps):
+        Ac = A - B @ _dare_gain(X, A, B, R, S, linsolve)
+        dX = _solve_sym_operator(_stein_op(Ac), -_sym(F), linsolve)
+        Xn = _sym(X + dX)
+        Fn = _dare_residual(Xn, A, B, Q, R, S, linsolve)
+        keep = jnp.all(jnp.isfinite(Xn)) & jnp.all(jnp.isfinite(Fn)) & (_fro(Fn) <= _fro(F))
+        X, F = jnp.where(keep, Xn, X), jnp.where(keep, Fn, F)
+    return X
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7, 8))
+def _dare_core(A, B, Q, R, S, max_iter, tol, newton_steps, linsolve):
+    X, info = _sda_dare(A, B, Q, R, S, max_iter, tol, linsolve)
+    if newton_steps > 0:
+        Xd = X
+        X = _hewer(X, A, B, Q, R, S, newton_steps, linsolve)
+        # certify the returned X: the doubling's certificate carries over where the
+        # polish moved X by less than 1e-6 relative; else the Stein (Lyapunov) test of
+        # the returned closed loop
+        Ac = A - B @ _dare_gain(X, A, B, R, S, linsolve)
+        moved = _fro(X - Xd) <= 1e-6 * _fro(X)
+        stable = _polished_stable((info[2] > 0.5) & moved, Ac, True, linsolve)
+        info = info.at[2].set(stable.astype(info.dtype))
+    return X, info
 
 
 @_dare_core.defjvp
-def _dare_core_jvp(max_iter, tol, linsolve, primals, tangents):
+def _dare_core_jvp(max_iter, tol, newton_steps, linsolve, primals, tangents):
     A, B, Q, R, S = primals
-    X, info = _dare_core(A, B, Q, R, S, max_iter, tol, linsolve)
+    X, info = _dare_core(A, B, Q, R, S, max_iter, tol, newton_steps, linsolve)
     _, C = jax.jvp(
         lambda a, b, q, r, s: _dare_residual(X, a, b, q, r, s, linsolve), primals, tangents
     )
@@ -561,6 +696,7 @@ def dare(
     *,
     max_iter: int = 60,
     tol: float = 1e-13,
+    newton_steps: int = 1,
     residual_tol: float = 1e-8,
     linsolve: str = "auto",
     throw: bool = True,
@@ -574,24 +710,39 @@ def dare(
     $A_{k+1} = A_k W_k^{-1} A_k$, $G_{k+1} = G_k + A_k W_k^{-1} G_k A_k^T$,
     $H_{k+1} = H_k + A_k^T H_k W_k^{-1} A_k \to X$, quadratically. $A_k$ behaves as
     $(A-BK)^{2^k}$, so `stable` is $\|A_k\|_1 \le 10^{-6}\max(1, \|A_0\|_1)$. Stops when
-    the relative change of $H_k$ is below `tol` or after `max_iter` doublings.
-    Gradients by implicit differentiation (one Stein equation in $A - BK$).
+    the relative change of $H_k$ is below `tol` or after `max_iter` doublings. Then
+    `newton_steps` (default 1) Newton steps (Hewer's iteration, one Stein equation in
+    $A - BK$ each, kept only where they lower the residual) polish `X`, as the
+    Newton-Kleinman step of `care`: the doubling alone leaves relative residuals of
+    1e-8 to 3e-7 on problems with `R` far below `B^T X B` or weights over many decades
+    (6e-10 at `cond(X)` = 7e9), one step about 1e-13 to 1e-17 (measured on the cases of
+    `tests/test_riccati.py` and a random search; `newton_steps=0`: the doubling alone,
+    as before). After polishing, `stable` describes the
+    returned `X`: the doubling's certificate where the polish moved `X` by less than 1e-6
+    relative, else the Lyapunov test $A_c^T P A_c - P = -I$, $P \succ 0$ of the returned
+    closed loop. Gradients by implicit differentiation (one Stein equation in $A - BK$).
 
     Arguments, returns and errors as for `care` (with `R + B^T X B` in the gain);
     `residual` is $\|F(X)\|_F / (\|Q\|_F + \|X\|_F + \|A^T X A\|_F + \|M^T K\|_F)$.
     """
+    warn_if_float32("dare")
     A, B, Q, R, S = _check_are_args(A, B, Q, R, S)
     linsolve = _check_linsolve(linsolve)
-    if not _is_traced(R) and throw:
-        _check_r_numpy(np.asarray(R), "R")
-    sol = _dare_jit(A, B, Q, R, S, int(max_iter), float(tol), float(residual_tol), linsolve)
+    _check_iteration_args(max_iter, newton_steps, tol, residual_tol)
+    if throw:
+        _check_finite(A=A, B=B, Q=Q, R=R, S=S)
+        if not _is_traced(R):
+            _check_r_numpy(np.asarray(R), "R")
+    sol = _dare_jit(
+        A, B, Q, R, S, int(max_iter), float(tol), int(newton_steps), float(residual_tol), linsolve
+    )
     return _maybe_throw(sol, throw, "dare", (A, B, Q, R, S), max_iter)
 
 
-@functools.partial(jax.jit, static_argnums=(5, 6, 7, 8))
-def _dare_jit(A, B, Q, R, S, max_iter, tol, residual_tol, linsolve):
+@functools.partial(jax.jit, static_argnums=(5, 6, 7, 8, 9))
+def _dare_jit(A, B, Q, R, S, max_iter, tol, newton_steps, residual_tol, linsolve):
     r_pos = _leading_minors_positive(jax.lax.stop_gradient(R))
-    X, info = _dare_core(A, B, Q, R, S, max_iter, tol, linsolve)
+    X, info = _dare_core(A, B, Q, R, S, max_iter, tol, newton_steps, linsolve)
     M = B.T @ X @ A + S.T
     K = _solve(R + B.T @ X @ B, M, linsolve)
     AXA = A.T @ X @ A
@@ -599,7 +750,9 @@ def _dare_jit(A, B, Q, R, S, max_iter, tol, residual_tol, linsolve):
     scale = _fro(Q) + _fro(X) + _fro(AXA) + _fro(M.T @ K)
     rel = jax.lax.stop_gradient(_fro(res) / jnp.where(scale > 0, scale, 1.0))
     finite = jnp.all(jnp.isfinite(X))
-    converged = (info[1] <= max(tol, 1e-6)) & (rel <= residual_tol) & finite
+    # a non-finite input is never a converged solve, even where X came out finite
+    inputs_finite = _all_finite(A, B, Q, R, S)
+    converged = (info[1] <= max(tol, 1e-6)) & (rel <= residual_tol) & finite & inputs_finite
     return RiccatiSolution(
         X=X,
         K=K,
@@ -633,8 +786,9 @@ def _maybe_throw(sol, throw, which, mats, max_iter):
             "not positive definite). Call it eagerly for a diagnosis, or use throw=False "
             "and read the status flags."
         )
-        X = eqx.error_if(sol.X, ~sol.ok, msg)
-        return eqx.tree_at(lambda s: s.X, sol, X)
+        # tie the check to every array of the result, so that a jitted function that
+        # keeps only `K` (or anything derived from it) still raises
+        return eqx.error_if(sol, ~sol.ok, msg)
     if np.asarray(sol.ok).all():
         return sol
     A, B, Q, R, S = (np.asarray(m, dtype=float) for m in mats)

@@ -27,7 +27,14 @@ import numpy as np
 from jaxtyping import Array, Bool, Complex, Float
 
 from .._control.closed_loop import ClosedLoopResult, Scenario, StateFeedback, sea_lqr
-from .._control.riccati import RiccatiSolution, care, dare
+from .._control.riccati import (
+    RiccatiSolution,
+    _check_finite,
+    _check_r_numpy,
+    _is_traced,
+    care,
+    dare,
+)
 from .._params import SEAParams
 from .._plant.discretize import lsim
 from .._plant.linear import linear_model, output_matrices
@@ -96,7 +103,9 @@ class LQEResult(eqx.Module):
         return self.solution.ok
 
 
-def _check(A, G, C, QN, RN):
+def _check(A, G, C, QN, RN, NN=None, *, throw=False):
+    """Shapes always; with `throw` and concrete arguments also NaN/inf entries and an `RN`
+    that is not positive definite (`ValueError` naming the argument)."""
     A = _f(A)
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise ValueError(f"`A` must be square (n_x, n_x); got shape {A.shape}")
@@ -113,7 +122,17 @@ def _check(A, G, C, QN, RN):
     RN = jnp.atleast_2d(_f(RN))
     if RN.shape != (C.shape[0], C.shape[0]):
         raise ValueError(f"`RN` must have shape ({C.shape[0]}, {C.shape[0]}); got {RN.shape}")
-    return A, G, C, QN, RN
+    if NN is not None:
+        NN = jnp.atleast_2d(_f(NN))
+        if NN.shape != (G.shape[1], C.shape[0]):
+            raise ValueError(
+                f"`NN` must have shape (n_w, n_y) = ({G.shape[1]}, {C.shape[0]}); got {NN.shape}"
+            )
+    if throw:
+        _check_finite(A=A, G=G, C=C, QN=QN, RN=RN, NN=NN)
+        if not _is_traced(RN):
+            _check_r_numpy(np.asarray(RN), "RN")
+    return A, G, C, QN, RN, NN
 
 
 def lqe(
@@ -138,20 +157,23 @@ def lqe(
     iteration alone stalls near a 1e-2 relative residual on the SEA).
 
     **Returns:** `LQEResult` (`L, P, E = lqe(...)`; `E` the eigenvalues of `A - L C`).
-    **Raises** (with `throw=True`): as `care`, e.g. `(C, A)` not detectable.
+    **Raises:** `ValueError` for bad shapes (naming the argument and the shape received);
+    with `throw=True` and concrete arguments, `ValueError` for NaN or inf entries in `A`,
+    `G`, `C`, `QN`, `RN`, `NN` or an `RN` that is not positive definite, and
+    `RuntimeError` for a failed design, e.g. `(C, A)` not detectable. Under `jit` with
+    `throw=True` the failure raises at run time whichever output is used; with
+    `throw=False` read `ok`.
     """
-    A, G, C, QN, RN = _check(A, G, C, QN, RN)
-    S = None if NN is None else G @ jnp.atleast_2d(_f(NN))
+    A, G, C, QN, RN, NN = _check(A, G, C, QN, RN, NN, throw=throw)
+    S = None if NN is None else G @ NN
     sol = care(A.T, C.T, G @ QN @ G.T, RN, S, newton_steps=newton_steps, throw=False)
-    L = sol.K.T
-    A_err = A - L @ C
-    # `care` certifies stability from the sign iterate; after Newton polishing of a badly
-    # scaled problem that certificate can fail although X is right, so the error
-    # dynamics are certified here directly (Lyapunov test, `_hurwitz`).
+    # the error dynamics `A - L C` certified directly (Lyapunov test, `_hurwitz`)
+    A_err = A - sol.K.T @ C
     sol = eqx.tree_at(lambda s: s.stable, sol, _hurwitz(A_err) & jnp.all(jnp.isfinite(A_err)))
     if throw:
-        _raise_if_failed(sol, "lqe")
-    return LQEResult(L=L, P=sol.X, M=L, A_err=A_err, solution=sol, discrete=False)
+        sol = _raise_if_failed(sol, "lqe")
+    L = sol.K.T  # from the checked solution: under jit every output carries the check
+    return LQEResult(L=L, P=sol.X, M=L, A_err=A - L @ C, solution=sol, discrete=False)
 
 
 def dlqe(
@@ -170,30 +192,31 @@ def dlqe(
     `L` $= A P C^T (C P C^T + R_N)^{-1}$ is the predictor gain that python-control returns
     ($\hat x_{k+1} = A\hat x_k + Bu_k + L(y_k - C\hat x_k)$), `M` $= P C^T(CPC^T+R_N)^{-1}$
     the filter gain of the measurement update ($L = A M$). `E`: eigenvalues of `A - L C`.
+    Errors as `lqe`.
     """
-    A, G, C, QN, RN = _check(A, G, C, QN, RN)
+    A, G, C, QN, RN, _ = _check(A, G, C, QN, RN, throw=throw)
     sol = dare(A.T, C.T, G @ QN @ G.T, RN, throw=False)
     if throw:
-        _raise_if_failed(sol, "dlqe")
+        sol = _raise_if_failed(sol, "dlqe")
     P = sol.X
     L = sol.K.T
     M = P @ C.T @ jnp.linalg.inv(C @ P @ C.T + RN)
     return LQEResult(L=L, P=P, M=M, A_err=A - L @ C, solution=sol, discrete=True)
 
 
-def _raise_if_failed(sol: RiccatiSolution, name: str) -> None:
-    try:
-        flags = {
-            k: bool(np.asarray(getattr(sol, k))) for k in ("converged", "stable", "r_positive")
-        }
-        res = float(np.asarray(sol.residual))
-    except Exception:  # traced: raise at run time instead
-        eqx.error_if(
-            sol.X,
+def _raise_if_failed(sol: RiccatiSolution, name: str) -> RiccatiSolution:
+    """Raise `RuntimeError` for a failed (concrete) solve; traced, return `sol` with the
+    check tied to every one of its arrays (`eqx.error_if`), so that whatever is computed
+    from the returned solution raises at run time. Build the outputs from the return value.
+    """
+    if _is_traced(*jax.tree_util.tree_leaves(sol)):
+        return eqx.error_if(
+            sol,
             ~sol.ok,
             f"{name}: the dual Riccati solve failed (use throw=False and read `.ok`)",
         )
-        return
+    flags = {k: bool(np.asarray(getattr(sol, k))) for k in ("converged", "stable", "r_positive")}
+    res = float(np.asarray(sol.residual))
     if not all(flags.values()) or not bool(np.asarray(sol.ok)):
         what = (
             "`RN` is not positive definite"
@@ -208,6 +231,7 @@ def _raise_if_failed(sol: RiccatiSolution, name: str) -> None:
         raise RuntimeError(
             f"{name}: estimator design failed: {what} ({flags}, relative residual={res:.3g})"
         )
+    return sol
 
 
 class LQGController(eqx.Module):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import expm
 from jaxtyping import Array, Float
 
@@ -85,23 +86,52 @@ def lsim(
     x0: Float[Array, " n_x"] | None = None,
     hold: str = "foh",
 ) -> Float[Array, "times n_x"]:
-    """Exact response of `x' = A x + B u` to input samples `u[k] = u(k dt)`, s.
+    """Exact response of `x' = A x + B u` to input samples `u[k] = u(t_k)`.
 
-    Between samples the input is held (`"zoh"`) or linearly interpolated (`"foh"`).
-    Returns the states at the sample times, shape `(len(u), n_x)`, `x[0] = x0`. One
-    `lax.scan` over the exact recurrence; jit, vmap and grad pass through.
+    `dt` (s) is the sample time, a scalar for uniform samples, or one step per sample
+    interval, shape `(len(u) - 1,)`, `t_{k+1} - t_k`, for non-uniform ones (each step is
+    then discretised with its own `dt`: one matrix exponential per step instead of one
+    in all). Between samples the input is held (`"zoh"`) or linearly interpolated
+    (`"foh"`). Returns the states at the sample times, shape `(len(u), n_x)`,
+    `x[0] = x0`. One `lax.scan` over the exact recurrence; jit, vmap and grad pass
+    through.
+
+    **Raises:** `ValueError` for bad shapes, and for a concrete `dt` that is not > 0 and
+    finite (when there is a step to take).
     """
     A, B = _check_ab(A, B)
     u = jnp.asarray(u, dtype=A.dtype)
     if u.ndim != 2 or u.shape[1] != B.shape[1]:
         raise ValueError(f"`u` must have shape (times, n_u={B.shape[1]}); got {u.shape}")
+    if hold not in ("zoh", "foh"):
+        raise ValueError(f"`hold` must be 'zoh' or 'foh'; got {hold!r}")
+    dt = jnp.asarray(dt, dtype=A.dtype)
+    n_steps = max(u.shape[0] - 1, 0)
+    if dt.ndim != 0 and dt.shape != (n_steps,):
+        raise ValueError(
+            "`dt` must be a scalar or one step per sample interval, shape "
+            f"({n_steps},); got {dt.shape}"
+        )
+    if n_steps and not isinstance(dt, jax.core.Tracer):  # no step: `dt` is unused
+        d = np.asarray(dt)
+        if not np.all(np.isfinite(d) & (d > 0)):
+            shown = repr(d.item()) if d.ndim == 0 else repr(d)
+            raise ValueError(f"`dt` must be > 0 and finite; got {shown}")
     x0 = jnp.zeros(A.shape[0], A.dtype) if x0 is None else jnp.asarray(x0, A.dtype)
-    Ad, B0, B1 = c2d(A, B, dt, method=hold)
 
-    def step(x, uu):
-        uk, uk1 = uu
+    def step(x, mats_u):
+        (Ad, B0, B1), (uk, uk1) = mats_u
         xn = Ad @ x + B0 @ uk + B1 @ uk1
         return xn, xn
 
-    _, xs = jax.lax.scan(step, x0, (u[:-1], u[1:]))
+    if dt.ndim == 0:
+        Ad, B0, B1 = c2d(A, B, dt, method=hold)
+
+        def uniform(x, uu):
+            return step(x, ((Ad, B0, B1), uu))
+
+        _, xs = jax.lax.scan(uniform, x0, (u[:-1], u[1:]))
+    else:
+        mats = jax.vmap(lambda h: c2d(A, B, h, method=hold))(dt)
+        _, xs = jax.lax.scan(step, x0, (mats, (u[:-1], u[1:])))
     return jnp.concatenate([x0[None], xs], axis=0)

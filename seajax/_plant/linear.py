@@ -6,7 +6,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._params import SEAParams
+from .._params import LINEAR_FIELDS, ROTOR_FIELDS, SEAParams, check_params, require_unbatched
 
 __all__ = ["linear_model", "linear_field", "LinearModel", "output_matrices", "mechanical_energy"]
 
@@ -64,7 +64,22 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
 
     **Returns:** a `LinearModel` (`A`: 4x4, `B`: 4x2, `C`, `D` as in `output_matrices`);
     `A, B = linear_model(params)` unpacks.
+
+    **Raises:** `TypeError` if `params` is not a `SEAParams`; `ValueError` if it is
+    batched (a field with a batch axis: map with `jax.vmap`) or, for concrete values, a
+    field it reads breaks its rule (e.g. a mass <= 0). For traced values (under `jit`,
+    `vmap`, `grad`) the same rules are checked at run time (`eqx.error_if`, a
+    `RuntimeError` naming the field).
     """
+    require_unbatched(params, "linear_model")
+    A, B = _matrices(params, include_rotor)
+    A, B = check_params(params, (A, B), LINEAR_FIELDS + (ROTOR_FIELDS if include_rotor else ()))
+    C, D = output_matrices()
+    return LinearModel(A=A, B=B, C=C, D=D)
+
+
+def _matrices(params: SEAParams, include_rotor: bool = False) -> tuple[Array, Array]:
+    """`A, B` of `linear_model` without its checks (for vector fields called every step)."""
     m1 = params.m1
     c_ground = jnp.zeros_like(params.m1)
     if include_rotor:
@@ -90,8 +105,7 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
             jnp.stack([z, o / mo]),
         ]
     )
-    C, D = output_matrices()
-    return LinearModel(A=A, B=B, C=C, D=D)
+    return A, B
 
 
 def output_matrices(outputs: str = "velocities") -> tuple[Array, Array]:
@@ -124,6 +138,13 @@ def mechanical_energy(params: SEAParams, x: Float[Array, "... 4"]) -> Float[Arra
 
 
 def linear_field(t, x: Float[Array, " 4"], u: Float[Array, " 2"], params: SEAParams) -> Array:
-    """Vector field `x' = A x + B u` of the linear SEA (no limits), for the diffrax adapter."""
-    A, B = linear_model(params)
+    """Vector field `x' = A x + B u` of the linear SEA (no limits), for the diffrax adapter.
+
+    The values are unchecked (it runs at every solver step: `simulate` checks `params`
+    once per call); the shapes are checked (free, at trace time)."""
+    if jnp.shape(x) != (4,) or jnp.shape(u) != (2,):
+        raise ValueError(
+            f"`x` and `u` must have shapes (4,) and (2,); got {jnp.shape(x)} and {jnp.shape(u)}"
+        )
+    A, B = _matrices(params)
     return A @ x + B @ u

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array
 
 from .._params import SEAParams
@@ -11,6 +13,15 @@ __all__ = ["forearm_load", "min_jerk_elbow", "sinusoidal_elbow", "ELBOW_MIN", "E
 
 ELBOW_MIN = jnp.pi / 6  # 30 deg, rad
 ELBOW_MAX = 5 * jnp.pi / 6  # 150 deg, rad
+
+
+def _require_positive(name: str, value) -> None:
+    """A concrete scalar `value` must be finite and > 0 (traced ones pass through)."""
+    if isinstance(value, jax.core.Tracer) or np.ndim(value) != 0:
+        return
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"`{name}` must be a finite number > 0, s; got {value!r}")
 
 
 def forearm_load(theta, params: SEAParams, *, arm_ratio=1.0) -> Array:
@@ -36,6 +47,7 @@ def min_jerk_elbow(t, *, duration=1.0, start=ELBOW_MIN, end=ELBOW_MAX) -> Array:
 
     Holds `end` after `duration`. Extension is `start > end`.
     """
+    _require_positive("duration", duration)
     s = jnp.clip(jnp.asarray(t) / duration, 0.0, 1.0)
     return start + (end - start) * (10 * s**3 - 15 * s**4 + 6 * s**5)
 
@@ -48,5 +60,6 @@ def sinusoidal_elbow(t, *, period=2.0, low=ELBOW_MIN, high=ELBOW_MAX) -> Array:
 
     Starts at rest at `low`, reaches `high` at `t = P/2`.
     """
+    _require_positive("period", period)
     t = jnp.asarray(t)
     return 0.5 * (low + high) - 0.5 * (high - low) * jnp.cos(2 * jnp.pi * t / period)

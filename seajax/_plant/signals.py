@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 __all__ = ["SampledInput", "ConstantInput"]
+
+
+def decreasing(name: str, ts, *, strict: bool) -> str | None:
+    """The message for concrete times `ts` that are not finite or decrease (`strict`:
+    that do not increase), else None."""
+    t = np.asarray(ts)
+    if not np.all(np.isfinite(t)):
+        return f"`{name}` must be finite; got {t!r}"
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0 if strict else step < 0)
+    if bad.size == 0:
+        return None
+    i = int(bad[0])
+    rule, op = ("increasing", ">=") if strict else ("non-decreasing", ">")
+    return (
+        f"`{name}` must be {rule}; got {name}[{i}]={t[i].item()!r} {op} "
+        f"{name}[{i + 1}]={t[i + 1].item()!r}"
+    )
 
 
 class SampledInput(eqx.Module):
@@ -30,6 +50,12 @@ class SampledInput(eqx.Module):
                 "`values` must have shape (len(ts), n_u); got values "
                 f"{self.values.shape} for ts {self.ts.shape}"
             )
+        # concrete sample times must not decrease (searchsorted/interp assume it); equal
+        # times are allowed (a jump). Traced times cannot be read and pass through.
+        if not isinstance(self.ts, jax.core.Tracer):
+            problem = decreasing("ts", self.ts, strict=False)
+            if problem:
+                raise ValueError(problem)
 
     def __call__(self, t) -> Float[Array, " n_u"]:
         ts, vs = self.ts, self.values

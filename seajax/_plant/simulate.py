@@ -6,13 +6,15 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
-from .._params import SEAParams
+from .._params import SEAParams, param_conditions, require_unbatched
 from .discretize import lsim
 from .linear import linear_field, linear_model
-from .signals import SampledInput
+from .signals import SampledInput, decreasing
 from .stepper import DRIVES, stepper_field, stepper_initial_state
 
 if TYPE_CHECKING:  # diffrax itself is imported where it is used
@@ -22,6 +24,53 @@ __all__ = ["simulate", "integrate", "MODELS"]
 
 MODELS = ("linear", "stepper")
 DEFAULT_MAX_STEPS = 200_000
+# the inputs of each (model, drive), for messages
+INPUT_NAMES = {
+    ("linear", None): ("F_m", "F_load"),
+    ("stepper", "torque"): ("F_cmd", "F_load"),
+    ("stepper", "microstep"): ("omega_cmd", "duty", "F_load"),
+}
+# a traced `ts` counts as uniform for method="exact" within this fraction of its step
+UNIFORM_RTOL = 1e-9
+
+
+def _is_traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
+def _check_ts(ts, name: str = "ts") -> Array:
+    """`ts` as a float array: 1-D, non-empty and, when concrete, finite and increasing."""
+    ts = jnp.asarray(ts, dtype=jnp.result_type(float))
+    if ts.ndim != 1 or ts.shape[0] < 1:
+        raise ValueError(
+            f"`{name}` must be a non-empty 1-D array of output times; got shape {ts.shape}"
+        )
+    if not _is_traced(ts):
+        problem = decreasing(name, ts, strict=True)
+        if problem:
+            raise ValueError(problem)
+    return ts
+
+
+def _check_solver_settings(rtol, atol, dt0, max_steps) -> None:
+    """Concrete tolerances, first step and step budget (traced ones pass through)."""
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if _is_traced(value):
+            continue
+        v = np.asarray(value)
+        if v.ndim != 0 or not np.issubdtype(v.dtype, np.number) or not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"`{name}` must be a finite number >= 0; got {value!r}")
+    if not (_is_traced(rtol) or _is_traced(atol)) and float(rtol) == 0 and float(atol) == 0:
+        raise ValueError(
+            "`rtol` and `atol` cannot both be 0 (the step-size controller could never "
+            "accept a step); got rtol=0 and atol=0"
+        )
+    if dt0 is not None and not _is_traced(dt0):
+        v = np.asarray(dt0)
+        if v.ndim != 0 or not np.issubdtype(v.dtype, np.number) or not (np.isfinite(v) and v > 0):
+            raise ValueError(f"`dt0` must be a finite number > 0 (or None); got {dt0!r}")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) or max_steps < 1:
+        raise ValueError(f"`max_steps` must be a positive int; got {max_steps!r}")
 
 
 def integrate(
@@ -47,23 +96,50 @@ def integrate(
     `jump_ts` marks input discontinuities (e.g. zero-order-hold sample times) so the
     controller steps onto them instead of through them.
 
-    **Raises** (also under `jit`, as an `EquinoxRuntimeError`): when the solver stops
-    early (`max_steps` reached, step size collapsed) or the state becomes NaN or inf.
-    The trajectory is never silently truncated.
+    **Raises:** `ValueError` at once for a `ts` that is not a non-empty 1-D array or,
+    when concrete, not finite and increasing; for concrete `rtol`/`atol` that are
+    negative or non-finite (or both 0), a `dt0` that is not > 0, a `max_steps` that is
+    not a positive int; and for a `SEAParams` in `args` that is batched or has a
+    concrete non-physical field. At run time (also under `jit`, as a `RuntimeError`;
+    one check before the solve, plus the solver's status after it): a traced `ts` that
+    is not finite and increasing, a traced `SEAParams` field that breaks its rule (named),
+    a non-finite start, the solver stopping early (`max_steps` reached, step size
+    collapsed) or the state becoming NaN or inf. The trajectory is never silently
+    truncated.
     """
     import diffrax as dfx  # here, not at import: `import seajax` stays light
 
-    ts = jnp.asarray(ts)
-    if ts.ndim != 1 or ts.shape[0] < 1:
-        raise ValueError(f"`ts` must be a 1-D array of output times; got shape {ts.shape}")
+    ts = _check_ts(ts)
+    _check_solver_settings(rtol, atol, dt0, max_steps)
     x0 = jnp.asarray(x0)
+    # One run-time check before the solve (threaded through `x0`, and `ts` when traced):
+    # a non-finite start, a traced `ts` that does not increase, and the traced fields of
+    # every SEAParams travelling in `args` (concrete ones are checked here, eagerly).
+    preds, msgs = [], []
+    for p in jax.tree_util.tree_leaves(args, is_leaf=lambda a: isinstance(a, SEAParams)):
+        if isinstance(p, SEAParams):
+            require_unbatched(p, "simulate")
+            p_preds, p_msgs = param_conditions(p)
+            preds += p_preds
+            msgs += p_msgs
+    if _is_traced(ts):
+        preds.append(~jnp.all(jnp.isfinite(ts)) | jnp.any(jnp.diff(ts) <= 0))
+        msgs.append(
+            "`ts` must be finite and increasing; `ts` is traced (jit, vmap or grad), so "
+            "this was checked at run time"
+        )
     f0 = field(ts[0], x0, args)
-    x0 = eqx.error_if(
-        x0,
-        ~jnp.all(jnp.isfinite(f0)) | ~jnp.all(jnp.isfinite(x0)),
+    preds.append(~jnp.all(jnp.isfinite(f0)) | ~jnp.all(jnp.isfinite(x0)))
+    msgs.append(
         "simulate: the state or its derivative is non-finite (NaN or inf) at the start; "
-        "check `x0`, the parameters and the inputs.",
+        "check `x0`, the parameters and the inputs."
     )
+    bad = jnp.stack(preds)
+    # the first failing condition names the message (a bad parameter before its effect)
+    if _is_traced(ts):  # thread `ts` too, so that this check runs before diffrax's own
+        x0, ts = eqx.branched_error_if((x0, ts), jnp.any(bad), jnp.argmax(bad), msgs)
+    else:
+        x0 = eqx.branched_error_if(x0, jnp.any(bad), jnp.argmax(bad), msgs)
     solver = dfx.Tsit5() if solver is None else solver
     controller = dfx.PIDController(rtol=rtol, atol=atol, jump_ts=jump_ts)
     if dt0 is None:
@@ -107,15 +183,22 @@ def integrate(
 
 def _as_input(inputs, ts, input_ts, hold, n_u):
     if callable(inputs):
+        if input_ts is not None:
+            raise ValueError(
+                "`input_ts` is only used with sampled `inputs`; got a callable `inputs` "
+                "(it is evaluated at any time: drop `input_ts`)"
+            )
         return inputs, None
     values = jnp.asarray(inputs, dtype=jnp.result_type(float))
-    grid = ts if input_ts is None else jnp.asarray(input_ts, dtype=values.dtype)
+    shape = values.shape
+    grid = ts if input_ts is None else _check_input_ts(input_ts)
     if values.ndim == 1:
         values = values[None, :]
         grid = grid[:1]
     if values.ndim != 2 or values.shape[1] != n_u:
         raise ValueError(
-            f"`inputs` samples must have shape (len(input_ts), {n_u}); got {values.shape}"
+            f"`inputs` samples must have shape (len(input_ts), {n_u}) (or ({n_u},) for a "
+            f"constant); got {shape}"
         )
     if values.shape[0] != grid.shape[0]:
         raise ValueError(
@@ -126,9 +209,72 @@ def _as_input(inputs, ts, input_ts, hold, n_u):
     return sig, (grid if hold == "zoh" and grid.shape[0] > 1 else None)
 
 
+def _check_input_ts(input_ts) -> Array:
+    grid = jnp.asarray(input_ts, dtype=jnp.result_type(float))
+    if grid.ndim != 1 or grid.shape[0] < 1:
+        raise ValueError(
+            f"`input_ts` must be a non-empty 1-D array of sample times; got shape {grid.shape}"
+        )
+    if not _is_traced(grid):
+        problem = decreasing("input_ts", grid, strict=False)
+        if problem:
+            raise ValueError(problem)
+    return grid
+
+
+def _check_input_shape(u, model, drive) -> None:
+    """A static check of the input's shape (free: shapes are known at trace time)."""
+    n_u = 2 if model == "linear" else DRIVES[drive]
+    if u.shape != (n_u,):
+        names = INPUT_NAMES[(model, None if model == "linear" else drive)]
+        which = f"model={model!r}" + ("" if model == "linear" else f", drive={drive!r}")
+        raise ValueError(
+            f"`inputs` (a callable) must return shape ({n_u},) [{', '.join(names)}] for "
+            f"{which}; got shape {u.shape}"
+        )
+
+
+def _exact(params, inputs, ts, x0, hold):
+    """`method="exact"`: the matrix-exponential recurrence on `ts`; a non-uniform concrete
+    `ts` is discretised step by step (exact too), a traced one must be uniform."""
+    A, B = linear_model(params)
+    u = jnp.asarray(inputs, ts.dtype)
+    if u.shape != (ts.shape[0], 2):
+        raise ValueError(
+            f"`method='exact'` needs `inputs` sampled on `ts`, shape ({ts.shape[0]}, 2); "
+            f"got {u.shape}"
+        )
+    n = ts.shape[0]
+    if n < 2:
+        return x0[None]
+    if _is_traced(ts):
+        h = (ts[-1] - ts[0]) / (n - 1)
+        u = eqx.error_if(
+            u,
+            jnp.max(jnp.abs(jnp.diff(ts) - h)) > _uniform_tol(jnp, ts, h),
+            "`ts` must be uniformly spaced for method='exact' when `ts` is traced (under "
+            "jit/vmap/grad; within 1e-9 of the step); pass a concrete `ts` (a non-uniform "
+            "one is then discretised step by step) or use method='diffrax'",
+        )
+        return lsim(A, B, u, h, x0=x0, hold=hold)
+    t = np.asarray(ts)
+    h = (t[-1] - t[0]) / (n - 1)  # the mean step: no rounding bias from ts[1] - ts[0]
+    steps = np.diff(t)
+    if np.max(np.abs(steps - h)) <= _uniform_tol(np, t, h):
+        return lsim(A, B, u, h, x0=x0, hold=hold)
+    return lsim(A, B, u, jnp.asarray(steps, ts.dtype), x0=x0, hold=hold)
+
+
+def _uniform_tol(xp, ts, h):
+    """Steps within `UNIFORM_RTOL` of the mean step `h` (or the rounding of the times)."""
+    eps = xp.finfo(ts.dtype).eps
+    return xp.maximum(UNIFORM_RTOL * h, 16 * eps * xp.maximum(xp.abs(ts[0]), xp.abs(ts[-1])))
+
+
 def _plant_field(t, x, args):
     params, inputs, model, drive = args
     u = jnp.asarray(inputs(t), dtype=x.dtype)
+    _check_input_shape(u, model, drive)
     if model == "linear":
         return linear_field(t, x, u, params)
     return stepper_field(t, x, u, params, drive=drive)
@@ -161,17 +307,26 @@ def simulate(
       between samples by `hold` (`"zoh"` or `"foh"`). Inputs per model:
       `"linear"`: `[F_m, F_load]` (N); `"stepper"`, `drive="torque"`: `[F_cmd, F_load]` (N);
       `"stepper"`, `drive="microstep"`: `[omega_cmd (rad/s), duty (1), F_load (N)]`.
-    - `ts`: output times, s, increasing; the simulation starts at `ts[0]`.
+    - `ts`: output times, s, increasing (a 1-D array, at least one time); the simulation
+      starts at `ts[0]`.
     - `model`: `"linear"` (state `[x1, v1, x2, v2]`, Eqs. 12-20) or `"stepper"` (state
       `[i_a, i_b, theta, omega, x2, v2, phi]`, see `stepper_field`).
     - `x0`: initial state (default: at rest at zero, currents zero).
     - `method`: `"diffrax"` (adaptive, the general path) or `"exact"` (linear model and
-      sampled inputs on a uniform `ts` only: the exact matrix-exponential recurrence,
-      `seajax.lsim`).
+      samples `(len(ts), 2)` on `ts` only: the exact matrix-exponential recurrence,
+      `seajax.lsim`; one matrix exponential for a uniform `ts`, one per step for a
+      non-uniform concrete `ts`; a traced `ts` must be uniform, checked at run time).
     - `solver`, `rtol`, `atol`, `dt0`, `max_steps`: passed to diffrax.
 
-    **Raises:** `ValueError` for a bad model, drive, shape or method; a solver failure or
-    non-finite state raises at run time (see `integrate`).
+    **Raises:** at once, `ValueError` naming the argument and what it got: a bad
+    `model`, `drive`, `hold` or `method`; `ts` not a non-empty 1-D array, or (concrete)
+    not finite and increasing; negative/non-finite `rtol`/`atol`, `dt0` not > 0,
+    `max_steps` not a positive int; a callable `inputs` whose output shape is not
+    `(n_u,)`, samples of the wrong shape, a bad `input_ts`; `params` batched (use
+    `jax.vmap`) or with a concrete non-physical field (`TypeError` if not a
+    `SEAParams`). At run time (also under `jit`, a `RuntimeError`): a traced
+    non-physical `params` field (named), a traced non-uniform `ts` with
+    `method="exact"`, a solver failure or non-finite state (see `integrate`).
     """
     if model not in MODELS:
         raise ValueError(f"`model` must be one of {MODELS}; got {model!r}")
@@ -181,7 +336,9 @@ def simulate(
         raise ValueError(f"`hold` must be 'zoh' or 'foh'; got {hold!r}")
     if method not in ("diffrax", "exact"):
         raise ValueError(f"`method` must be 'diffrax' or 'exact'; got {method!r}")
-    ts = jnp.asarray(ts, dtype=jnp.result_type(float))
+    require_unbatched(params, "simulate")
+    _check_solver_settings(rtol, atol, dt0, max_steps)
+    ts = _check_ts(ts)
     n_u = 2 if model == "linear" else DRIVES[drive]
     n_x = 4 if model == "linear" else 7
     if x0 is None:
@@ -193,11 +350,11 @@ def simulate(
         if model != "linear" or callable(inputs) or input_ts is not None:
             raise ValueError(
                 "`method='exact'` needs model='linear' and input samples on `ts` "
-                "(no callable, no `input_ts`)"
+                f"(no callable, no `input_ts`); got model={model!r}, "
+                f"{'a callable' if callable(inputs) else 'samples'} `inputs`"
+                f"{'' if input_ts is None else ' and `input_ts`'}"
             )
-        A, B = linear_model(params)
-        dt = ts[1] - ts[0]
-        return lsim(A, B, jnp.asarray(inputs, ts.dtype), dt, x0=x0, hold=hold)
+        return _exact(params, inputs, ts, x0, hold)
     fn, jumps = _as_input(inputs, ts, input_ts, hold, n_u)
     return integrate(
         _plant_field,

@@ -107,6 +107,12 @@ def stepper_field(
     """
     if drive not in DRIVES:
         raise ValueError(f"`drive` must be one of {sorted(DRIVES)}; got {drive!r}")
+    if jnp.shape(x) != (7,):
+        raise ValueError(f"`x` must have shape (7,) (the stepper state); got {jnp.shape(x)}")
+    if jnp.shape(u) != (DRIVES[drive],):
+        raise ValueError(
+            f"`u` must have shape ({DRIVES[drive]},) for drive={drive!r}; got {jnp.shape(u)}"
+        )
     i_a, i_b, theta, omega, x2, v2, phi = x
     p = params
     nr = p.n_r
@@ -169,6 +175,8 @@ def stepper_initial_state(
     if mech is None:
         mech = jnp.zeros(4)
     mech = jnp.asarray(mech, dtype=jnp.result_type(float))
+    if mech.shape != (4,):
+        raise ValueError(f"`mech` must have shape (4,) ([x1, v1, x2, v2]); got {mech.shape}")
     theta = mech[0] / params.screw_ratio
     omega = mech[1] / params.screw_ratio
     z = jnp.zeros_like(theta)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._params import SEAParams
@@ -56,6 +57,11 @@ class MotionTrials(eqx.Module):
         return self.stroke[:, -1]
 
 
+def _concrete_scalar(x) -> bool:
+    """A Python or NumPy number, or a concrete 0-d array (not a tracer)."""
+    return not isinstance(x, jax.core.Tracer) and np.ndim(x) == 0
+
+
 def motion_trials(
     params: SEAParams,
     trials=PAPER_TRIALS,
@@ -77,10 +83,27 @@ def motion_trials(
     **Arguments:** `params` (the other parameters), `trials` a sequence of
     `(k, rpm)` pairs (default Table 2), `duration` (s), `n_samples` output samples,
     `duty`, `ramp` (s, speed ramp), solver tolerances `rtol`, `atol`.
+
+    **Raises:** `ValueError` for `trials` not `(k > 0, rpm)` pairs, `n_samples` < 2,
+    `duration` or `ramp` not > 0, `duty` outside [0, 1] (concrete values), and the
+    errors of `simulate`.
     """
     trials = jnp.asarray(trials, dtype=jnp.result_type(float))
     if trials.ndim != 2 or trials.shape[1] != 2:
         raise ValueError(f"`trials` must be a sequence of (k, rpm) pairs; got shape {trials.shape}")
+    if isinstance(n_samples, bool) or not isinstance(n_samples, int | np.integer) or n_samples < 2:
+        raise ValueError(f"`n_samples` must be an int >= 2; got {n_samples!r}")
+    for name, value in (("duration", duration), ("ramp", ramp)):
+        if _concrete_scalar(value) and not (np.isfinite(value) and value > 0):
+            raise ValueError(f"`{name}` must be a finite number > 0, s; got {value!r}")
+    if _concrete_scalar(duty) and not (0 <= duty <= 1):
+        raise ValueError(f"`duty` must be in [0, 1]; got {duty!r}")
+    if not isinstance(trials, jax.core.Tracer):
+        k = np.asarray(trials[:, 0])
+        if not np.all(np.isfinite(np.asarray(trials))) or not np.all(k > 0):
+            raise ValueError(
+                f"`trials` must hold finite (k > 0, rpm) pairs; got {np.asarray(trials)!r}"
+            )
     ts = jnp.linspace(0.0, duration, n_samples)
 
     def one(k, rpm):

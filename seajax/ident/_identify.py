@@ -33,6 +33,7 @@ import jax
 import numpy as np
 from jaxtyping import PRNGKeyArray
 
+from .._precision import warn_if_float32
 from ._arx import armax, select_order
 from ._checks import (
     MIN_SCORED,
@@ -226,6 +227,7 @@ def identify(
     docstring.
     """
     # ------------------------------------------------------------------ arguments
+    warn_if_float32("identify")
     if not isinstance(data, IOData):
         raise ValueError(f"`data` must be an IOData; got {type(data).__name__}")
     if validation is not None and not isinstance(validation, IOData):

@@ -13,7 +13,7 @@ threading makes these tiny LAPACK calls several times slower when anything else 
 (measured: 43 ms vs 13 ms per fitness evaluation), and a process that has started JAX's
 thread pool slows them too. Timing peers this way gives them their best conditions.
 
-The task is `shared/bench/PSO_LQR_TASK.md`; this file needs only NumPy, SciPy,
+The task is `docs/pso_lqr_task.md`; this file needs only NumPy, SciPy,
 python-control and pyswarms.
 """
 
@@ -33,7 +33,7 @@ OPTS = {"c1": 1.5, "c2": 1.5, "w": 0.7}
 
 
 def plant():
-    """The task's LQI model, inputs and grid (PSO_LQR_TASK.md)."""
+    """The task's LQI model, inputs and grid (docs/pso_lqr_task.md)."""
     M1 = M2 = M3 = 0.2
     k, C1, C2 = 50e3, 0.01, 0.01
     mo = M2 + M3

@@ -2,7 +2,7 @@
 
 Run: `python -m pytest benchmarks/bench_lqr.py --benchmark-enable -q` (a few minutes).
 
-The design is the PSO benchmark's 5-state LQI SEA model (`bench/PSO_LQR_TASK.md`):
+The design is the PSO benchmark's 5-state LQI SEA model (`docs/pso_lqr_task.md`):
 `Q = q I_5`, `R = r_w 1e-6`, `(q, r_w)` uniform in [1, 100]^2. For large batches the peers
 are timed on a subset (`peer_subset` in `extra_info`) and scaled per design.
 """

@@ -1,4 +1,4 @@
-"""The PSO-LQR benchmark task (shared/bench/PSO_LQR_TASK.md) end to end, against its peers.
+"""The PSO-LQR benchmark task (docs/pso_lqr_task.md) end to end, against its peers.
 
 Run: `python -m pytest benchmarks/bench_pso.py --benchmark-enable -q` (a few minutes).
 

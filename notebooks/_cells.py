@@ -32,8 +32,8 @@ Set `SEAJAX_QUICK=1` for reduced sizes.
 
 `SEAParams` holds every physical number in SI units; each field's docstring names its
 source (a paper table, or a datasheet assumption where the paper is silent or
-contradicts itself, NOTES items 4-9). The linear model uses Eq. 12's passive damping
-sign (NOTES item 1) and keeps the load column of `B` (item 2).
+contradicts itself, paper_notes.md items 4-9). The linear model uses Eq. 12's passive damping
+sign (paper_notes.md item 1) and keeps the load column of `B` (item 2).
 """),
     ("code", """
 params = seajax.SEAParams()
@@ -60,7 +60,7 @@ print("stroke at 1 s (mm):", np.round(1e3 * np.asarray(trials.final_stroke), 2))
 ## 3. Identification (Table 6, Figs. 7, 8, 10)
 
 A simulated experiment on the stepper model (inputs: commanded motor speed and PWM duty;
-outputs: carriage and output velocities; NOTES item 10), identified three ways:
+outputs: carriage and output velocities; paper_notes.md item 10), identified three ways:
 subspace state space with a noise model, ARMAX by the prediction-error method, and the
 2-15-2 network trained by Levenberg-Marquardt.
 """),
@@ -82,9 +82,9 @@ print("rank", int(rep.rank), "of 4; condition number %.3g" % float(rep.condition
     ("md", """
 ## 5. LQR, PSO and the paper's Table 7
 
-The benchmark task (`PSO_LQR_TASK.md`): LQI on the end-effector position, a 20 mm set
+The benchmark task (`docs/pso_lqr_task.md`): LQI on the end-effector position, a 20 mm set
 point under the forearm load. With `Q = qI`, `R = r I` the gain depends only on `q/r`
-(NOTES item 14): the swarm searches a ridge.
+(paper_notes.md item 14): the swarm searches a ridge.
 """),
     ("code", """
 from seajax._tune.task import pso_lqr_task
@@ -108,7 +108,7 @@ plot_fig11(t7.traces, "linear")
 """),
     ("md", """
 The tuned controllers are never worse than the default of their own search space on the
-cost they were tuned for - the paper's Table 7 shows the opposite (NOTES item 15). The
+cost they were tuned for - the paper's Table 7 shows the opposite (paper_notes.md item 15). The
 full comparison, on the stepper plant too and under every disturbance scenario, is in the
 report written by `seajax reproduce`.
 """),

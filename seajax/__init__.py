@@ -10,7 +10,7 @@ from ._xla import ensure_safe_xla_flags as _ensure_safe_xla_flags
 
 _ensure_safe_xla_flags()
 
-# --- plant (issue 2) ---
+# --- plant ---
 from ._params import SEAParams as SEAParams
 from ._params import forearm_mass_from_body as forearm_mass_from_body
 from ._plant.discretize import c2d as c2d
@@ -32,7 +32,7 @@ from ._plant.stepper import stepper_mechanical as stepper_mechanical
 from ._plant.trials import MotionTrials as MotionTrials
 from ._plant.trials import motion_trials as motion_trials
 
-# --- control (issue 3) ---
+# --- control ---
 from ._control.closed_loop import ClosedLoopResult as ClosedLoopResult
 from ._control.closed_loop import ForearmLoad as ForearmLoad
 from ._control.closed_loop import Scenario as Scenario
@@ -82,7 +82,7 @@ from ._control.structure import matrix_rank as matrix_rank
 from ._control.structure import obsv as obsv
 from ._control.structure import sea_controllability as sea_controllability
 
-# --- tuning (issue 4) ---
+# --- tuning ---
 from ._control.exact_cost import ExoSignal as ExoSignal
 from ._control.exact_cost import care_batched as care_batched
 from ._control.exact_cost import closed_loop_recurrence as closed_loop_recurrence
@@ -117,7 +117,7 @@ from ._tune.task import LQRTask as LQRTask
 from ._tune.task import bryson_log_weights as bryson_log_weights
 from ._tune.task import pso_lqr_task as pso_lqr_task
 
-# --- identification (issue 5): `seajax.ident` is a subpackage, imported on first use
+# --- identification: `seajax.ident` is a subpackage, imported on first use
 # (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
 # tuning does not need, and `import seajax` stays about 0.3 s lighter.
 
@@ -125,7 +125,7 @@ from ._tune.task import pso_lqr_task as pso_lqr_task
 from ._io import OutputPathError as OutputPathError
 from ._precision import PrecisionWarning as PrecisionWarning
 
-# --- design (issue 7) ---
+# --- design ---
 from ._design.codesign import CoDesignResult as CoDesignResult
 from ._design.codesign import CoDesignTask as CoDesignTask
 from ._design.codesign import ParetoFront as ParetoFront

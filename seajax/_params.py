@@ -43,22 +43,22 @@ class SEAParams(eqx.Module):
     Every numeric field is an array leaf, so a batch of actuators is a `SEAParams` whose
     leaves carry a leading axis (build it with `jax.vmap` or `SEAParams.stack`), and
     gradients flow to every field. Defaults are the paper's values where it gives a
-    usable one; where it is silent or contradicts itself (NOTES items 4-9) the default
+    usable one; where it is silent or contradicts itself (paper_notes.md items 4-9) the default
     is a named datasheet assumption, stated per field below.
 
     **Fields** (unit; source):
 
     - `m1`: carriage (middle plate) mass, kg; Table 3 (0.2 kg).
     - `m2`, `m3`: output plates, kg; Table 3 (0.2 kg each). They move as one body of
-      mass `m2 + m3` (Eq. 12, NOTES item 10).
+      mass `m2 + m3` (Eq. 12, paper_notes.md item 10).
     - `k`: stiffness of *each* of the four springs, N/m; Table 2 trial 1 (50 N/mm).
-      Table 3's 0.01 N/m is rejected (NOTES item 6): it makes the spring irrelevant.
+      Table 3's 0.01 N/m is rejected (paper_notes.md item 6): it makes the spring irrelevant.
     - `c1`: damping of each of the two carriage-output rods, N s/m; Table 3 (0.01).
     - `c2`: damping of the output-plate guide, N s/m; Table 3 (0.01).
     - `lead`: lead-screw lead (travel per revolution), m. Paper silent (Eq. 11 has a
-      pitch `N` in mm but no value; NOTES item 4): 8 mm, a Tr8x8 trapezoidal screw.
+      pitch `N` in mm but no value; paper_notes.md item 4): 8 mm, a Tr8x8 trapezoidal screw.
     - `efficiency`: lead-screw efficiency, 1. Paper silent: 0.4, typical of a
-      trapezoidal screw. Force `F = 2 pi eta T / lead` (NOTES item 4).
+      trapezoidal screw. Force `F = 2 pi eta T / lead` (paper_notes.md item 4).
     - `resistance`: phase winding resistance, Ohm. Datasheet assumption (NEMA 17,
       17HS4401-class, 1.7 A): 1.5 Ohm.
     - `inductance`: phase winding inductance, H. Same datasheet: 2.8 mH (L/R = 1.9 ms).
@@ -68,19 +68,19 @@ class SEAParams(eqx.Module):
       microstepping drive regulates the phase-current amplitude to `duty * rated_current`;
       in torque mode the current command is clipped to it.
     - `n_r`: number of rotor teeth, 50 for a 1.8 deg step (Table 3; `p` and `N_r` of
-      Eqs. 1-7 are this one number, NOTES item 5). A Python int (it fixes no shape but
+      Eqs. 1-7 are this one number, paper_notes.md item 5). A Python int (it fixes no shape but
       is a count, not a tunable number).
     - `rotor_inertia`: rotor inertia `J` (Eq. 7), kg m^2. Table 3 says 0.45 g m^2 =
-      4.5e-4 kg m^2, about 80x a NEMA 17 rotor (NOTES item 8); datasheet value 5.4e-6
+      4.5e-4 kg m^2, about 80x a NEMA 17 rotor (paper_notes.md item 8); datasheet value 5.4e-6
       kg m^2 (54 g cm^2) is used.
     - `rotor_friction`: rotor viscous friction, N m s/rad. Paper silent (Eq. 7 has
-      none, NOTES item 5): 1e-4.
+      none, paper_notes.md item 5): 1e-4.
     - `detent_torque`: amplitude of the detent (cogging) torque, N m, acting as
       `-T_d sin(4 N_r theta)`. Paper silent: 0.015 N m (datasheet order).
     - `supply_voltage`: drive supply, V. Paper silent: 24 V. Phase voltages are clipped
       to +-supply_voltage (this, with the back-emf, sets the torque-speed curve).
     - `forearm_mass`: `m_arm` of Eq. 21, kg; paper 2.1 kg. (2.2 % of 70 kg is 1.54 kg,
-      NOTES item 9; use `forearm_mass_from_body` for a patient.)
+      paper_notes.md item 9; use `forearm_mass_from_body` for a patient.)
     - `g`: gravitational acceleration, m/s^2; 9.81.
     - `stroke_min`, `stroke_max`: carriage end stops, m. Paper silent: +-0.1 m.
     - `stop_stiffness`, `stop_damping`: end-stop contact law, N/m and N s/m (1e6, 200).
@@ -344,7 +344,7 @@ def _show(v) -> str:
 def forearm_mass_from_body(body_mass, fraction: float = 0.022) -> Array:
     """Forearm mass from body mass, kg: `fraction * body_mass` (2.2 %, paper Sec. 2.3 [29]).
 
-    The paper quotes 2.1 kg for a 70 kg body, but 2.2 % of 70 kg is 1.54 kg (NOTES item 9);
+    The paper quotes 2.1 kg for a 70 kg body, but 2.2 % of 70 kg is 1.54 kg (paper_notes.md item 9);
     this function follows the stated fraction.
     """
     return fraction * jnp.asarray(body_mass, dtype=jnp.result_type(float))

@@ -163,7 +163,7 @@ def _add_more_commands(sub) -> None:
     t = sub.add_parser("tune", help="tune the LQR weights with the PSO (the benchmark task)")
     g = t.add_mutually_exclusive_group()
     g.add_argument("--preset", choices=["paper"], default=None,
-                   help="paper: the task of PSO_LQR_TASK.md (10 particles, 1000 iterations)")
+                   help="paper: the task of docs/pso_lqr_task.md (10 particles, 1000 iterations)")
     g.add_argument("--config", default=None, help="TOML configuration: [plant], [pso], [control]")
     t.add_argument("--parametrisation", choices=["paper", "log_diag"], default="paper")
     t.add_argument("--seed", type=int, default=None, help="PRNG seed (default [run] seed)")
@@ -256,7 +256,8 @@ def cmd_tune(args) -> int:
     run_s = time.perf_counter() - t0
     best = float(res.best_fitness)
     out = {
-        "task": "PSO_LQR_TASK.md" if args.preset == "paper" or not args.config else args.config,
+        "task": ("docs/pso_lqr_task.md" if args.preset == "paper" or not args.config
+                 else args.config),
         "parametrisation": args.parametrisation,
         "best_position": np.asarray(res.best_position).tolist(),
         "best_fitness": best if np.isfinite(best) else None,

@@ -31,7 +31,7 @@ def test_reproduce_quick_writes_every_section(quick_run):
         assert f"## {title}" in report
     assert report.count("\n## ") >= len(STAGES) + 2
     for i in range(1, 17):
-        assert f"| {i} |" in report  # every NOTES item is answered
+        assert f"| {i} |" in report  # every paper_notes.md item is answered
     res = json.loads((out / "results.json").read_text())
     assert len(res["results"]["trials"]["final_stroke_mm"]) == 4
     assert (out / "figures" / "fig6_stroke.png").stat().st_size > 1000
@@ -141,7 +141,7 @@ def test_tune_command(tmp_path, capsys):
     assert "best fitness" in text and "compile" in text
     res = json.loads(out.read_text())
     # the benchmark task's reference value at the ridge is 8.5469e-05 and (1, 1) scores
-    # 8.7645e-05 (PSO_LQR_TASK.md): a short swarm lands between them
+    # 8.7645e-05 (docs/pso_lqr_task.md): a short swarm lands between them
     assert 8.5468e-05 <= res["best_fitness"] <= 8.7645e-05
     assert res["n_evaluations"] == 6 * 30
     assert all(1.0 <= p <= 100.0 for p in res["best_position"])

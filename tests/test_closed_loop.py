@@ -21,7 +21,7 @@ from seajax import (
 
 P = seajax.SEAParams()
 TS = jnp.linspace(0.0, 1.0, 1001)
-TASK = Scenario(StepReference(0.02), (ForearmLoad(),))  # bench/PSO_LQR_TASK.md
+TASK = Scenario(StepReference(0.02), (ForearmLoad(),))  # docs/pso_lqr_task.md
 
 
 def _task_fitness(q, rw):
@@ -44,7 +44,7 @@ def test_pso_task_reference_values():
     rw = jnp.array([1.0, 100.0, 1.0, 10.0])
     ref = np.array([8.7645e-05, 8.4838e-04, 9.1931e-05, 8.5469e-05])  # 5 digits given
     np.testing.assert_allclose(fitness(q, rw), ref, rtol=1e-4)
-    # K depends on q / r_w only (NOTES item 14)
+    # K depends on q / r_w only (paper_notes.md item 14)
     np.testing.assert_allclose(fitness(q * 7.0, rw * 7.0), fitness(q, rw), rtol=1e-8)
 
 

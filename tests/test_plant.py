@@ -14,7 +14,7 @@ P = seajax.SEAParams()
 
 
 def paper_matrices(m1, m2, m3, k, c1, c2):
-    """Eqs. 12-13 rearranged by hand (Eq. 12's passive damping sign, NOTES item 1)."""
+    """Eqs. 12-13 rearranged by hand (Eq. 12's passive damping sign, paper_notes.md item 1)."""
     mo = m2 + m3
     A = np.array(
         [
@@ -38,7 +38,7 @@ def test_linear_model_matches_equations(k, c1, c2):
 
 
 def test_linear_model_is_passive():
-    # NOTES item 1: with Eq. 17's sign the output damping would inject energy.
+    # paper_notes.md item 1: with Eq. 17's sign the output damping would inject energy.
     A, _ = seajax.linear_model(P.replace(c1=1.0, c2=3.0))
     assert A[3, 3] == pytest.approx(-(2 * 1.0 + 3.0) / 0.4, rel=1e-14)
     assert np.all(np.linalg.eigvals(np.asarray(A)).real <= 1e-9)
@@ -111,7 +111,7 @@ def test_energy_never_increases_without_input():
     e = np.asarray(seajax.mechanical_energy(p, xs))
     assert np.all(np.diff(e) <= 1e-12 * e[0])
     assert e[-1] < e[0]
-    # with Eq. 17's damping sign (NOTES item 1) the same test fails: energy grows
+    # with Eq. 17's damping sign (paper_notes.md item 1) the same test fails: energy grows
     # (it shows once C2 > 2 C1: here C1 = 0.05, C2 = 2)
     pb = p.replace(c1=0.05, c2=2.0)
     A, _ = seajax.linear_model(pb)

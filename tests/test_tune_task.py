@@ -52,7 +52,7 @@ def test_reference_values_fast_and_general_paths(task, fast, general, gains):
 
 
 def test_gain_depends_only_on_the_ratio_q_over_r(task, fast, gains):
-    """NOTES item 14: Q = qI, R = rI -> K(q, r) = K(cq, cr)."""
+    """paper_notes.md item 14: Q = qI, R = rI -> K(q, r) = K(cq, cr)."""
     P = jnp.array([[3.0, 10.0], [0.3, 1.0], [21.0, 70.0], [50.0, 2.0], [5.0, 0.2], [350.0, 14.0]])
     K = np.asarray(gains(task, P))
     np.testing.assert_allclose(K[1:3], np.broadcast_to(K[0], K[1:3].shape), rtol=1e-8)

@@ -6,8 +6,8 @@ $$u = \mathrm{sat}_{F_{max}}\big(-K\,[x + n;\ \xi] + k_r\, r\big),\qquad
   \dot\xi = C_i x - r$$
 
 `u` is the motor force `F_m` (N), the only control; the forearm load `F_load` (N) is a
-disturbance (NOTES item 3). `n` is sensor noise on the measured state, `r` the
-reference for the end-effector position `x2` (m). Two tracking designs (NOTES item 16):
+disturbance (paper_notes.md item 3). `n` is sensor noise on the measured state, `r` the
+reference for the end-effector position `x2` (m). Two tracking designs (paper_notes.md item 16):
 integral action (LQI: `C_i = [0, 0, 1, 0]`, `k_r = 0`) and reference feed-forward
 (`n_i = 0`, $k_r = N_u + K N_x$, see `reference_feedforward`).
 
@@ -108,7 +108,7 @@ def sea_lqr(
     r"""Design the SEA's LQR for end-effector position tracking (Eqs. 27-28).
 
     The design model is `linear_model(params, include_rotor=...)` with the control
-    column `F_m` only (NOTES item 3).
+    column `F_m` only (paper_notes.md item 3).
 
     - `tracking="integral"` (LQI): augmented state `[x1, v1, x2, v2, xi]`,
       $\dot\xi = x_2 - r$; `Q` is 5x5. This is the PSO benchmark's design.
@@ -181,7 +181,7 @@ class ForearmLoad(eqx.Module):
     $F_{load}(t) = m_{arm} g \sin\theta(t)$, with $\theta$ moving from `theta_start` to
     `theta_end` (rad; default 30 -> 150 deg) over `duration` (s): `profile="linear"` (the
     PSO benchmark task), `"min_jerk"` or `"sinusoidal"` (flexion and back, period
-    `2 * duration`). `mass` default 2.1 kg (paper; NOTES item 9).
+    `2 * duration`). `mass` default 2.1 kg (paper; paper_notes.md item 9).
     """
 
     mass: Float[Array, ""] = eqx.field(converter=_f, default=2.1)  # kg

@@ -30,7 +30,7 @@ is a finite Stein sum, computed by log-depth doubling
 products instead of `n` time steps. $F$ has eigenvalues on the unit circle (steps,
 sinusoids), so the infinite Stein equation is singular; the finite sum is exact.
 
-This is the fast path of the closed-loop cost (issue 4); it agrees with a `lax.scan`
+This is the fast path of the closed-loop cost; it agrees with a `lax.scan`
 simulation, with `control.forced_response` and with the diffrax closed loop by test.
 """
 

@@ -5,7 +5,7 @@ Riccati solution, `E` the closed-loop eigenvalues). `E` needs a nonsymmetric
 eigen-decomposition, which JAX has on CPU only, so it is computed lazily (a property),
 and the batched hot path (`K`, `S`, status) never pays for it.
 
-Set-point tracking (NOTES item 16: the paper's pure regulator cannot track a reference):
+Set-point tracking (paper_notes.md item 16: the paper's pure regulator cannot track a reference):
 
 - integral action (LQI), `integral_action=C`: the plant is augmented with
   $\dot\xi = C x$ (python-control's convention; the closed-loop driver adds $-r$), and
@@ -147,7 +147,7 @@ def lqr(
     (Eq. 28) with `care` and returns $K = R^{-1}(B^T S + N^T)$, `u = -K x`.
 
     **Arguments:** `A` `(n_x, n_x)`, `B` `(n_x, n_u)` (only the *control* columns: for
-    the SEA, `linear_model(p).B_control`, F_load is a disturbance, NOTES item 3), `Q`,
+    the SEA, `linear_model(p).B_control`, F_load is a disturbance, paper_notes.md item 3), `Q`,
     `R`, `N` as python-control. `integral_action`: `C` `(n_i, n_x)` to augment with
     integrators of `C x` (then `Q` is `(n_x+n_i)` square and `K` `(n_u, n_x+n_i)`).
     `max_iter`, `tol`, `newton_steps`, `linsolve`, `throw`: see `care`.
@@ -208,7 +208,7 @@ def reference_feedforward(
     *,
     discrete: bool = False,
 ) -> tuple[Float[Array, "n_x n_r"], Float[Array, "n_u n_r"]]:
-    r"""Steady-state reference gains $N_x, N_u$ for set-point tracking (NOTES item 16).
+    r"""Steady-state reference gains $N_x, N_u$ for set-point tracking (paper_notes.md item 16).
 
     $$\begin{bmatrix} A - \delta I & B \\ C & D\end{bmatrix}
       \begin{bmatrix} N_x \\ N_u \end{bmatrix} = \begin{bmatrix} 0 \\ I \end{bmatrix}$$

@@ -3,7 +3,7 @@ r"""Cost measures of a closed-loop response (paper Table 7), each a documented f
 Integral measures take samples `f_k = f(t_k)` on a grid and a quadrature `rule`:
 `"trapezoid"` (default, $\sum_k \tfrac12(f_k + f_{k+1})(t_{k+1} - t_k)$) or `"rectangle"`
 ($\sum_{k=0}^{N} f_k\,\Delta t$ over all samples with $\Delta t = t_1 - t_0$: the PSO
-benchmark task's convention, `bench/PSO_LQR_TASK.md`).
+benchmark task's convention, `docs/pso_lqr_task.md`).
 
 Step-response measures follow python-control's `step_info` exactly (same keys, same
 definitions, values measured from 0 as python-control does): rise time 10-90 %,

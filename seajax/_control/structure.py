@@ -152,7 +152,7 @@ def sea_controllability(
 ) -> ControllabilityReport:
     r"""Eq. 26 for the linear SEA: the controllability matrix's rank and conditioning.
 
-    `inputs`: `"F_m"` (the motor force only; the physical controller, NOTES item 3) or
+    `inputs`: `"F_m"` (the motor force only; the physical controller, paper_notes.md item 3) or
     `"both"` (`[F_m, F_load]`, Eq. 18's 4x2 `B`, as the paper's Eq. 26 would read).
     `x_scale`: typical state magnitudes `[x1, v1, x2, v2]` (m, m/s) for the scaled rank;
     default `[1e-2, 1e-1, 1e-2, 1e-1]` (1 cm, 10 cm/s). Paper: rank 4, controllable; seajax

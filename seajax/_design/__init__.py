@@ -1,2 +1,2 @@
-"""Design beyond the paper (issue 7): safety envelope, observers/LQG, deployable discrete
+"""Design beyond the paper: safety envelope, observers/LQG, deployable discrete
 controllers, and co-design of the spring and lead with the LQR weights."""

@@ -6,7 +6,7 @@ Design at a sample time $\Delta t$ (ZOH, `seajax.c2d`) on the torque-mode linear
   $\xi_{k+1} = \xi_k + \Delta t\,(C_i \hat x_{k|k} - r_k)$ (the same forward-Euler
   integrator the step function runs), weights $Q\Delta t$, $R\Delta t$ (the rectangle
   rule of the continuous cost, so the gains tend to the continuous ones as
-  $\Delta t \to 0$); or reference feed-forward, $k_r = N_u + K N_x$ (NOTES item 16);
+  $\Delta t \to 0$); or reference feed-forward, $k_r = N_u + K N_x$ (paper_notes.md item 16);
 - estimator: `dlqe` with the process noise discretised exactly (Van Loan,
   $Q_d = \int_0^{\Delta t} e^{As} G Q_N G^T e^{A^T s} ds$) and $R_d = R_N/\Delta t$.
 

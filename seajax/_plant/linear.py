@@ -1,4 +1,4 @@
-"""The linear two-mass SEA model (paper Eqs. 12-20, NOTES items 1-2 fixed)."""
+"""The linear two-mass SEA model (paper Eqs. 12-20, paper_notes.md items 1-2 fixed)."""
 
 from __future__ import annotations
 
@@ -36,12 +36,12 @@ class LinearModel(eqx.Module):
 
     @property
     def B_disturbance(self) -> Float[Array, "4 1"]:
-        """The disturbance column (forearm load `F_load`) of `B` (NOTES item 3)."""
+        """The disturbance column (forearm load `F_load`) of `B` (paper_notes.md item 3)."""
         return self.B[:, 1:]
 
 
 def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearModel:
-    r"""The SEA's linear state space, paper Eqs. 12-20 with NOTES items 1-2 fixed.
+    r"""The SEA's linear state space, paper Eqs. 12-20 with paper_notes.md items 1-2 fixed.
 
     $$M_1 \ddot x_1 + 2C_1(\dot x_1 - \dot x_2) + 4k(x_1 - x_2) = F_m \quad (13)$$
     $$M_{23}\ddot x_2 - 2C_1\dot x_1 + (2C_1 + C_2)\dot x_2 - 4k(x_1 - x_2) = F_{load} \quad (12)$$
@@ -49,8 +49,8 @@ def linear_model(params: SEAParams, *, include_rotor: bool = False) -> LinearMod
     with $M_{23} = M_2 + M_3$.
 
     The output-plate damping is `-(2 C1 + C2)/(M2 + M3)` (Eq. 12, passive), not
-    Eq. 17's `(C2 - 2 C1)/(M2 + M3)` (NOTES item 1); `B` keeps both input columns
-    (Eq. 18, NOTES item 2), `F_load` entering the output mass.
+    Eq. 17's `(C2 - 2 C1)/(M2 + M3)` (paper_notes.md item 1); `B` keeps both input columns
+    (Eq. 18, paper_notes.md item 2), `F_load` entering the output mass.
 
     **Arguments:**
 
@@ -113,7 +113,7 @@ def output_matrices(outputs: str = "velocities") -> tuple[Array, Array]:
 
     - `"velocities"` (default): `y = [v1, v2]`, the carriage and output-plate velocities,
       the identification outputs (paper Sec. 3.1; its "M2 and M3" move as one body, so
-      seajax reads them as the carriage and the output, NOTES item 10).
+      seajax reads them as the carriage and the output, paper_notes.md item 10).
     - `"positions"`: `y = [x1, x2]`.
     - `"deflection"`: `y = [x1, x1 - x2]`, motor encoder and spring deflection (the
       realistic sensor set for an observer).

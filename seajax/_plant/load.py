@@ -31,7 +31,7 @@ def forearm_load(theta, params: SEAParams, *, arm_ratio=1.0) -> Array:
 
     `theta` is the elbow angle in rad (30-150 deg in the paper's trials). The paper takes
     the whole forearm weight as acting along the actuator axis (`arm_ratio = 1`), which
-    ignores the moment arm between the elbow and the actuator attachment (NOTES item 9).
+    ignores the moment arm between the elbow and the actuator attachment (paper_notes.md item 9).
     `arm_ratio = l_com / l_attach` (forearm centre-of-mass distance over the actuator's
     attachment distance from the elbow, both m) scales the force for a real linkage; the
     direction of the actuator line is taken fixed along the sin component, as in Eq. 21.

@@ -4,7 +4,7 @@ State (7): `[i_a, i_b, theta, omega, x2, v2, phi]`: phase currents (A), rotor an
 and speed (rad/s), output-plate position (m) and velocity (m/s), and the commanded
 electrical angle of the microstepping drive (rad; constant in torque mode).
 
-Corrected equations (NOTES item 5): the phase-b back-emf is the cosine term (Eq. 2, not
+Corrected equations (paper_notes.md item 5): the phase-b back-emf is the cosine term (Eq. 2, not
 Eq. 4's repeated sine), the phase torques add as in Eq. 7 (not Eqs. 8-10's average),
 and the rotor has viscous friction and a detent torque:
 
@@ -14,7 +14,7 @@ $$T_m = -k_m i_a \sin(N_r\theta) + k_m i_b \cos(N_r\theta),\qquad
   T_{det} = -T_d \sin(4 N_r \theta)$$
 
 Lead screw: a *rigid kinematic tie* $x_1 = \rho\theta$, $\rho = \mathrm{lead}/2\pi$, with
-constant efficiency $\eta$: the screw delivers $F = \eta T_{screw}/\rho$ (NOTES item 4,
+constant efficiency $\eta$: the screw delivers $F = \eta T_{screw}/\rho$ (paper_notes.md item 4,
 `F = 2 pi eta T / lead`). The carriage therefore has no state of its own, and its mass
 and the spring/damper/end-stop forces reflect onto the rotor:
 
@@ -39,7 +39,7 @@ back-emf eats the voltage headroom, which gives the torque-speed curve and loss 
   `[omega_cmd (rad/s), duty (1), F_load (N)]`; $\dot\phi = N_r\,\mathrm{clip}(\omega_{cmd},
   \pm\omega_{max})$, $i_a^* = I\cos\phi$, $i_b^* = I\sin\phi$, $I = d\,I_{rated}$,
   $d \in [0, 1]$. The paper's "PWM" input is read as the duty that sets the current
-  amplitude (NOTES item 10). At standstill the rotor settles at $N_r\theta = \phi$ and
+  amplitude (paper_notes.md item 10). At standstill the rotor settles at $N_r\theta = \phi$ and
   the holding torque is $-k_m I \sin(N_r\,\delta\theta)$ (Eqs. 5-6 with the commanded
   angle instead of the measured one).
 - `"torque"`: commutated (field-oriented) torque mode, Eqs. 5-6 commutating on the

@@ -1,8 +1,9 @@
-"""Where the paper contradicts itself or is silent (NOTES items 1-16), and what seajax does."""
+"""Where the paper contradicts itself or is silent (docs/paper_notes.md items 1-16), and
+what seajax does."""
 
 __all__ = ["DEVIATIONS"]
 
-# (NOTES item, topic, seajax's decision, where in seajax)
+# (item of docs/paper_notes.md, topic, seajax's decision, where in seajax)
 DEVIATIONS = [
     (1, "Damper sign (Eq. 16/17 vs Eq. 12)",
      "Eq. 12's passive `-(2C1 + C2)/(M2+M3)` is used; a test shows Eq. 17's sign injects "

@@ -75,7 +75,7 @@ def _matrix_md(name, M) -> str:
 
 
 def stage_plant(ctx: Context) -> None:
-    """The linear model (Eqs. 12-20, NOTES items 1-2) and the parameters in force."""
+    """The linear model (Eqs. 12-20, paper_notes.md items 1-2) and the parameters in force."""
     from .._plant.linear import linear_model
     from .._plant.stepper import stall_force
 
@@ -92,8 +92,9 @@ def stage_plant(ctx: Context) -> None:
     }
     text = (
         "State `[x1, v1, x2, v2]` (carriage and output plate), inputs `[F_m, F_load]`. "
-        "Eq. 12's passive damping sign is used (NOTES item 1) and `B` keeps the load column "
-        "(NOTES item 2).\n\n"
+        "Eq. 12's passive damping sign is used (paper_notes.md item 1) and `B` keeps the load "
+        "column "
+        "(paper_notes.md item 2).\n\n"
         + _matrix_md("A", A) + "\n\n" + _matrix_md("B", B)
         + f"\n\nSpring-mode natural frequency: "
         f"{ctx.results['plant']['natural_frequency_hz']:.1f} Hz; the drive's stall force "
@@ -168,7 +169,8 @@ def stage_ident(ctx: Context) -> None:
     for name, fig in paper_figures(res).items():
         ctx.figures[name] = fig
     text = (
-        "Simulated identification experiment on the stepper model (NOTES item 10: inputs the "
+        "Simulated identification experiment on the stepper model (paper_notes.md item 10: "
+        "inputs the "
         "commanded motor speed and the PWM duty of the microstepping drive, outputs the "
         "carriage and output-plate velocities, measurement noise, stated sample time), split "
         "70/15/15 in time order. Paper column: Table 6 (RMSE, NRMSE, Pearson, Spearman) and "
@@ -198,7 +200,8 @@ def stage_controllability(ctx: Context) -> None:
     ctx.results["controllability"] = out
     text = (
         "Paper: full rank, all four states controllable. seajax agrees, with the motor force "
-        "alone (the physical controller, NOTES item 3) and with both columns of Eq. 18. The "
+        "alone (the physical controller, paper_notes.md item 3) and with both columns of "
+        "Eq. 18. The "
         "condition number of the raw matrix shows how far from marginal the rank is; the "
         "scaled rank uses states in cm and cm/s and a unit time scale.\n\n"
         + md_table(["inputs", "rank", "condition number", "scaled rank", "controllable"], rows)
@@ -246,9 +249,11 @@ def stage_table7(ctx: Context) -> None:
     text = (
         "Paper (Table 7, units not stated): LQR ISE 1539.6, weighted sum 352.79; LQR-PSO ISE "
         "1695.3, weighted sum 355.07 - the tuned controller is *worse* on both, yet called "
-        "better (NOTES item 15). seajax cannot reproduce those numbers (the paper states no "
+        "better (paper_notes.md item 15). seajax cannot reproduce those numbers (the paper "
+        "states no "
         "cost, units or scenario); it reproduces the comparison on the benchmark task of "
-        "`PSO_LQR_TASK.md` (20 mm set point, forearm load, LQI, NOTES items 14 and 16).\n\n"
+        "`docs/pso_lqr_task.md` (20 mm set point, forearm load, LQI, paper_notes.md items 14 "
+        "and 16).\n\n"
         "**Tuning** (task cost: sampled ISE + 1e-9 effort, s m^2; fitness evaluations):\n\n"
         + md_table(["controller", "task cost", "evaluations"], tun)
         + "\n\n**Tuned is never worse than the default of its own search space:**\n\n"
@@ -326,9 +331,9 @@ STAGES: list[tuple[str, Callable[[Context], None]]] = [
 def _deviations_md() -> str:
     rows = [[str(i), t, d, w] for i, t, d, w in DEVIATIONS]
     return (
-        "Each item of the paper's reading notes (NOTES.md) where the paper contradicts "
+        "Each item of the paper's reading notes (docs/paper_notes.md) where the paper contradicts "
         "itself or is silent, and what seajax does.\n\n"
-        + md_table(["NOTES item", "topic", "seajax's choice", "where"], rows)
+        + md_table(["item (docs/paper_notes.md)", "topic", "seajax's choice", "where"], rows)
     )
 
 

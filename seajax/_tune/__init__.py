@@ -1,1 +1,1 @@
-"""LQR weight tuning: particle swarms, gradient refinement, sweeps and long runs (issue 4)."""
+"""LQR weight tuning: particle swarms, gradient refinement, sweeps and long runs."""

@@ -9,7 +9,7 @@ x_i \leftarrow \mathcal{B}(x_i + v_i)\quad (29, 30)$$
 
 with `r1, r2 ~ U[0, 1)` drawn per particle and dimension and `B` the boundary strategy.
 The paper's inertia `h` is `w`; Eq. 29 lacks the `+` between the two attraction terms
-(NOTES item 15), read here as a sum. Two interfaces share one step:
+(paper_notes.md item 15), read here as a sum. Two interfaces share one step:
 
 - `pso(fitness, lower, upper, key=...)`: the whole run in one compiled `lax.scan`
   (`lax.while_loop` when a tolerance stops it early);

@@ -1,4 +1,4 @@
-r"""Robust tuning over a population of patients (issue 4, beyond the paper).
+r"""Robust tuning over a population of patients (beyond the paper).
 
 A patient changes the forearm load of Eq. 21: the forearm mass (2.2 % of a body mass of
 40-120 kg, paper Sec. 2.3 [29]) and the speed of the elbow movement (a flexion from

@@ -1,14 +1,14 @@
 r"""Table 7 and Fig. 11 reproduced: default LQR against PSO-tuned LQRs, under disturbances.
 
 Controllers (all LQI on the end-effector position, designed on the paper's linear model;
-NOTES items 3, 14, 16):
+paper_notes.md items 3, 14, 16):
 
 - `"LQR (Bryson)"`: the default, Bryson's rule (`bryson_log_weights`).
 - `"LQR (identity)"`: $Q = I$, $R = 10^{-6}$, the default inside the paper's own
   parametrisation (the particle (1, 1) of the benchmark task). A tuned controller is
   compared with the default *of its own search space*: the paper's $Q = qI$ family cannot
   represent Bryson's weights, so PSO-LQR (paper) can be worse than Bryson while being
-  better than the identity default (NOTES item 15).
+  better than the identity default (paper_notes.md item 15).
 - `"PSO-LQR (paper)"`: the paper's configuration, Table 5: 10 particles, 1000
   iterations, $(q, r_w) \in [1, 100]^2$, $Q = qI$, $R = r_w 10^{-6}$, the benchmark cost.
 - `"PSO-LQR (log-diag)"`: the improved parametrisation, $\log_{10}$ of the diagonal of

@@ -1,7 +1,7 @@
 r"""The paper's PSO-LQR job as a library object: plant, scenario, cost, parametrisations.
 
-`shared/bench/PSO_LQR_TASK.md` fixes the cost that the paper (Table 5, Eqs. 29-30) leaves
-unstated (NOTES item 14): LQI on the end-effector position of the linear SEA, a 20 mm
+`docs/pso_lqr_task.md` fixes the cost that the paper (Table 5, Eqs. 29-30) leaves
+unstated (paper_notes.md item 14): LQI on the end-effector position of the linear SEA, a 20 mm
 set-point step from rest under the forearm load $m g \sin\theta(t)$, $\theta$ sweeping
 linearly 30 -> 150 deg in 1 s, sampled every 1 ms (1001 samples, first-order hold):
 
@@ -15,7 +15,7 @@ Parametrisations of the weights (`LQRTask.parametrisation`):
 - `"paper"`: $p = (q, r_w)$, $Q = q I_5$, $R = r_w \cdot 10^{-6}$, box $[1, 100]^2$.
   `K` depends only on $q / r_w$ (scaling `Q` and `R` together scales the CARE solution
   and leaves $K = R^{-1}B^\top X$ unchanged), so the search is one-dimensional in
-  disguise and the optimum a ridge (NOTES item 14).
+  disguise and the optimum a ridge (paper_notes.md item 14).
 - `"log_diag"`: $p = \log_{10}$ of the diagonal of `Q` (5) and of `R / 10^{-6}` (1),
   `n + m = 6` dimensions, box $[-2, 6]^6$: per-state weights on a scale that spans
   decades.
@@ -202,10 +202,10 @@ def pso_lqr_task(
     r_scale: float = 1e-6,
     parametrisation: str = "paper",
 ) -> LQRTask:
-    r"""The benchmark task of `PSO_LQR_TASK.md` (defaults), or a variant of it.
+    r"""The benchmark task of `docs/pso_lqr_task.md` (defaults), or a variant of it.
 
-    Plant `linear_model(params)` (NOTES items 1-3: passive damping, `F_load` a disturbance
-    on the output mass), augmented with $\dot\xi = x_2 - r$ (LQI, NOTES item 16).
+    Plant `linear_model(params)` (paper_notes.md items 1-3: passive damping, `F_load` a disturbance
+    on the output mass), augmented with $\dot\xi = x_2 - r$ (LQI, paper_notes.md item 16).
     Inputs: `r` a step of `reference` m at t = 0; $F_{load} = m_{arm} g
     \sin(\theta_0 + \omega t)$, $\omega = (\theta_1 - \theta_0)/T$ (Eq. 21; exactly a
     sinusoid). Horizon `horizon` s on a `dt` grid, both ends sampled.

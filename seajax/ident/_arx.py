@@ -8,7 +8,7 @@ q^{-n_b+1}$ (MATLAB's convention: `nb` coefficients, delay `nk`), $C = 1 + c_1 q
 the one-step prediction error $e = (A/C)\,y - (B/C)\,u$ (Eq. 25) with optimistix's
 Levenberg-Marquardt (or Gauss-Newton), JAX-differentiated through the $1/C$ filter, from
 an extended-least-squares start. Note that ARMAX is a *linear* model although the paper
-files it under nonlinear identification (NOTES item 11); the paper gives no orders.
+files it under nonlinear identification (paper_notes.md item 11); the paper gives no orders.
 """
 
 from __future__ import annotations

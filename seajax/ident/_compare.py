@@ -39,7 +39,7 @@ class Scores(eqx.Module):
       output* $\hat y$, as the paper's Table 6 lists them per model; `y_mean`, `y_sd` of
       the measured output.
     - `mae`, `rmse`: in output units. `nrmse_mean`, `nrmse_range`, `nrmse_std`: RMSE over
-      |mean(y)|, range(y), std(y) (NOTES item 13: the paper names none).
+      |mean(y)|, range(y), std(y) (paper_notes.md item 13: the paper names none).
     - `pearson`, `spearman` ($R_p$, $R_s$; Spearman with average ranks for ties).
     - `horizon` ("1-step", "k-step", "free-run"), `initial` (how the initial state was
       set), `n_scored` (samples scored), `skip` (leading samples not scored, the initial

@@ -1,8 +1,8 @@
-r"""Identification data from the simulated SEA (paper Sec. 3.1, NOTES item 10).
+r"""Identification data from the simulated SEA (paper Sec. 3.1, paper_notes.md item 10).
 
 The paper's identification experiment has two inputs, "motor speed and PWM", and two
 outputs, "the velocities of M2 and M3"; its excitation, sample time, noise and length are
-not given (NOTES item 10). seajax's reading:
+not given (paper_notes.md item 10). seajax's reading:
 
 - `model="stepper"`, `drive="microstep"` (default, the paper's set-up): inputs
   `[omega_cmd (rad/s), duty (1)]` of the open-loop microstepping drive; the forearm load

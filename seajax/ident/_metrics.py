@@ -69,8 +69,9 @@ def rmse(y, yhat) -> Array:
 def nrmse(y, yhat, *, normalisation: str = "mean") -> Array:
     r"""Normalised RMSE per output, dimensionless: RMSE divided by a scale of the measured `y`.
 
-    - `"mean"`: RMSE / |mean(y)|, the one closest to the paper's Table 6 (NOTES item 13: the
-      paper does not define its normalisation and no single one reproduces all rows).
+    - `"mean"`: RMSE / |mean(y)|, the one closest to the paper's Table 6 (paper_notes.md
+      item 13: the paper does not define its normalisation and no single one reproduces all
+      rows).
     - `"range"`: RMSE / (max(y) - min(y)).
     - `"std"`: RMSE / std(y) (population std, `ddof=0`).
     """

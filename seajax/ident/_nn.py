@@ -2,11 +2,11 @@ r"""Neural-network identifier: an equinox MLP, static (the paper's 2-15-2) or NA
 
 - `structure="static"`: $\hat y(t) = f(u(t))$, the paper's network with 2 inputs, one
   hidden layer of 15 tanh neurons and 2 linear outputs (Table 4, Fig. 9; "15 hidden
-  layers" read as 15 neurons, NOTES item 12). It has no memory, so it cannot represent
+  layers" read as 15 neurons, paper_notes.md item 12). It has no memory, so it cannot represent
   dynamics; it is kept because the paper used it.
 - `structure="narx"`: $\hat y(t) = f(y(t-1..t-n_a), u(t-n_k..t-n_k-n_b+1))$, trained
   one step ahead (series-parallel) and simulated in free run (parallel), the regressors
-  the paper leaves open (NOTES item 12).
+  the paper leaves open (paper_notes.md item 12).
 
 Training is full-batch on the estimation block with early stopping on the validation
 block (MATLAB `trainlm`: stop after `max_fail` consecutive epochs without a new best

@@ -1,16 +1,16 @@
 r"""The paper's model comparison: Table 6 and Figs. 7, 8 and 10, reproduced side by side.
 
 Three model families are identified from the same simulated SEA experiment
-(`sea_dataset`, NOTES item 10), split 70/15/15 in time order (Table 4), and scored on the
+(`sea_dataset`, paper_notes.md item 10), split 70/15/15 in time order (Table 4), and scored on the
 last 15 % in free-run simulation (MATLAB `compare`'s default, which the paper's fits
 appear to be): the subspace state-space model (Sec. 3.1, `n4sid`, 4 states as the
-paper's A), ARMAX (Sec. 4.1; orders not given, NOTES item 11: `na = nb = nc = 2`,
+paper's A), ARMAX (Sec. 4.1; orders not given, paper_notes.md item 11: `na = nb = nc = 2`,
 `nk = 1` per output), and the network (Sec. 4.2): the paper's static 2-15-2 net
 trained by Levenberg-Marquardt for up to 3000 epochs with early stopping (Table 4),
-plus a NARX 8-15-2 net (NOTES item 12). The paper's numbers are kept *only* as the
+plus a NARX 8-15-2 net (paper_notes.md item 12). The paper's numbers are kept *only* as the
 reference column (`PAPER_TABLE6`, `PAPER_SS_FIT`); nothing is fitted to them.
 Mapping of outputs: the paper's "M2 velocity" is the carriage velocity `v1`, its "M3
-velocity" the output velocity `v2` (NOTES item 10).
+velocity" the output velocity `v2` (paper_notes.md item 10).
 """
 
 from __future__ import annotations
@@ -133,7 +133,7 @@ class Table6Result(eqx.Module):
         lines.append(
             f"Scores: {self.rows()[0]['horizon']} on the last 15 % "
             f"({self.test.n_samples} samples, dt = {self.test.dt} s); fit in %, "
-            "velocities in m/s; the paper's units are not stated (NOTES item 13)."
+            "velocities in m/s; the paper's units are not stated (paper_notes.md item 13)."
         )
         return "\n".join(lines)
 

@@ -1,0 +1,50 @@
+"""The docs are self-contained: every reference resolves inside the repository, the paper's
+decisions are written once in the report's table and once in docs/paper_notes.md, and the
+code speaks of the project alone."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+from seajax._report.deviations import DEVIATIONS
+
+ROOT = Path(__file__).resolve().parents[1]
+TEXT_FILES = sorted(
+    [*ROOT.glob("seajax/**/*.py"), *ROOT.glob("tests/*.py"), *ROOT.glob("benchmarks/*.py"),
+     *ROOT.glob("notebooks/*.py"), *ROOT.glob("notebooks/*.ipynb"), *ROOT.glob("docs/*.md"),
+     ROOT / "README.md", ROOT / "DESIGN.md"]
+)
+
+
+def test_every_deviation_has_its_section_in_paper_notes():
+    notes = (ROOT / "docs" / "paper_notes.md").read_text()
+    headings = dict(re.findall(r"^### (\d+)\. (.+)$", notes, flags=re.M))
+    assert sorted(int(k) for k in headings) == list(range(1, 17))
+    for item, topic, _decision, _where in DEVIATIONS:
+        assert headings[str(item)] == topic, (item, topic, headings[str(item)])
+
+
+@pytest.mark.parametrize("path", TEXT_FILES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_reference_outside_the_repository(path):
+    text = path.read_text()
+    if path.name == "test_docs.py":
+        return
+    bad = [
+        (r"\bNOTES item", "cite docs/paper_notes.md"),
+        (r"\bNOTES\.md\b", "cite docs/paper_notes.md"),
+        (r"shared/|bench/PSO_LQR_TASK|(?<![\w/])PSO_LQR_TASK\.md", "cite docs/pso_lqr_task.md"),
+        (r"\b[Ii]ssues? \d+", "speak of the project, not its tracker"),
+        (r"/work/|/home/|/root/", "no absolute paths of a machine"),
+    ]
+    for pattern, why in bad:
+        m = re.search(pattern, text)
+        assert m is None, f"{path.relative_to(ROOT)}: {m.group(0)!r} ({why})"
+
+
+def test_markdown_links_resolve():
+    for md in [*ROOT.glob("docs/*.md"), ROOT / "README.md", ROOT / "DESIGN.md"]:
+        for target in re.findall(r"\]\(([^)#\s]+)", md.read_text()):
+            if "://" in target:
+                continue
+            assert (md.parent / target).exists(), f"{md.name}: link {target} does not resolve"

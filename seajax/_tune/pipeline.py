@@ -13,7 +13,8 @@ batch of designs in one compiled call on the CPU:
 2. **Identification** of fixed order: least squares for the sampled model
    $x_{k+1} = A_d x_k + B_d u_k$, then the continuous model from the matrix logarithm
    of $\begin{bmatrix}A_d & B_d\\ 0 & I\end{bmatrix} = e^{[[A, B], [0, 0]]\,dt}$
-   (inverse scaling and squaring, plain `jnp`). Exact without noise.
+   (inverse scaling and squaring, plain `jnp`; `seajax.ident._continuous`). Exact
+   without noise.
 3. **LQR + PSO** on the *identified* model: the benchmark task's LQI cost
    (`pso_lqr_task`) with the identified matrices, a vmapped PSO over the weights.
 4. **Evaluation** of the tuned gain on the *true* plant, next to the gain the same
@@ -23,7 +24,6 @@ batch of designs in one compiled call on the CPU:
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import jax.random as jr
 from jaxtyping import Array, Float, PRNGKeyArray
@@ -32,56 +32,11 @@ from .._control.lqr import augment_integral
 from .._params import SEAParams
 from .._plant.discretize import lsim
 from .._plant.linear import linear_model
+from ..ident._continuous import identify_state_space
 from .pso import pso
 from .task import pso_lqr_task
 
-__all__ = ["PipelineResult", "design_pipeline", "logm_near_identity", "identify_state_space"]
-
-
-def _solve(M, b):
-    return jnp.linalg.solve(M, b)
-
-
-def logm_near_identity(M: Float[Array, "n n"], *, n_roots: int = 8, order: int = 12) -> Array:
-    r"""Matrix logarithm by inverse scaling and squaring, for `M` with no eigenvalue on
-    the negative real axis: `n_roots` Denman-Beavers square roots, then the Gregory series
-    $\log(I + X) = \sum_j (-1)^{j+1} X^j / j$ to `order`, times $2^{n_{roots}}$."""
-    n = M.shape[0]
-    eye = jnp.eye(n, dtype=M.dtype)
-
-    def sqrt_db(Y):
-        def body(_, yz):
-            Y, Z = yz
-            Yi = _solve(Y, eye)
-            Zi = _solve(Z, eye)
-            return 0.5 * (Y + Zi), 0.5 * (Z + Yi)
-
-        Y, _ = jax.lax.fori_loop(0, 20, body, (Y, eye))
-        return Y
-
-    Y = M
-    for _ in range(n_roots):
-        Y = sqrt_db(Y)
-    X = Y - eye
-    term, acc = eye, jnp.zeros_like(M)
-    for j in range(1, order + 1):
-        term = term @ X
-        acc = acc + ((-1) ** (j + 1) / j) * term
-    return (2.0**n_roots) * acc
-
-
-def identify_state_space(
-    x: Float[Array, "times n_x"], u: Float[Array, "times n_u"], dt
-) -> tuple[Array, Array]:
-    """Continuous `(A, B)` from sampled states and zero-order-held inputs (least squares)."""
-    n, m = x.shape[1], u.shape[1]
-    Phi = jnp.concatenate([x[:-1], u[:-1]], axis=1)
-    G = Phi.T @ Phi
-    theta = _solve(G, Phi.T @ x[1:])  # (n + m, n): [Ad^T; Bd^T]
-    Ad, Bd = theta[:n].T, theta[n:].T
-    M = jnp.block([[Ad, Bd], [jnp.zeros((m, n), x.dtype), jnp.eye(m, dtype=x.dtype)]])
-    L = logm_near_identity(M) / dt
-    return L[:n, :n], L[:n, n:]
+__all__ = ["PipelineResult", "design_pipeline"]
 
 
 class PipelineResult(eqx.Module):

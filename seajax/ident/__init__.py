@@ -33,9 +33,6 @@ from ._compare import format_scores as format_scores
 from ._compare import score as score
 from ._data import IOData as IOData
 from ._data import experiments as experiments
-from ._data import load_csv as load_csv
-from ._data import load_mat as load_mat
-from ._data import load_npz as load_npz
 from ._data import merge as merge
 from ._data import split as split
 from ._datasets import load_cascaded_tanks as load_cascaded_tanks
@@ -44,6 +41,9 @@ from ._generate import elbow_load as elbow_load
 from ._generate import sea_dataset as sea_dataset
 from ._identify import IdentifyResult as IdentifyResult
 from ._identify import identify as identify
+from ._loaders import load_csv as load_csv
+from ._loaders import load_mat as load_mat
+from ._loaders import load_npz as load_npz
 from ._measured import cascaded_tanks_study as cascaded_tanks_study
 from ._measured import closed_loop_pd as closed_loop_pd
 from ._measured import emps_study as emps_study
@@ -54,8 +54,8 @@ from ._metrics import nrmse as nrmse
 from ._metrics import pearson as pearson
 from ._metrics import rmse as rmse
 from ._metrics import spearman as spearman
+from ._network import NNModel as NNModel
 from ._nn import NNFit as NNFit
-from ._nn import NNModel as NNModel
 from ._nn import nn as nn
 from ._nss import NSSFit as NSSFit
 from ._nss import NSSModel as NSSModel

@@ -19,35 +19,35 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from ._data import IOData, experiments
-from ._statespace import StateSpaceModel
+from ._checks import require_ints
+from ._data import IOData, experiments, float_array
+from ._metrics import fit_percent
+from ._statespace import LinearPredictor, StateSpaceModel
 
 __all__ = ["PolyModel", "arx", "armax", "select_order"]
 
 
-def _f(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.result_type(float))
-
-
-class PolyModel(eqx.Module):
+class PolyModel(LinearPredictor):
     r"""ARX/ARMAX model: per output $i$, coefficients `a[i]`, `b[i, j]`, `c[i]` of Eq. 23.
 
     **Fields:** `a` (n_y, na), `b` (n_y, n_u, nb), `c` (n_y, nc), `nk` (delay, samples),
     `noise_variance` (n_y,) of $e_i$, `u0`, `y0` operating point, `dt` (s), `method`.
     `to_ss()` gives the equivalent innovation-form `StateSpaceModel` (observer canonical
-    form per output, block diagonal), which does all simulation and prediction.
+    form per output, block diagonal), which does all simulation and prediction
+    (`predict`, `simulate`: see `StateSpaceModel`).
     """
 
-    a: Float[Array, "n_y na"] = eqx.field(converter=_f)
-    b: Float[Array, "n_y n_u nb"] = eqx.field(converter=_f)
-    c: Float[Array, "n_y nc"] = eqx.field(converter=_f)
-    noise_variance: Float[Array, " n_y"] = eqx.field(converter=_f)
-    u0: Float[Array, " n_u"] = eqx.field(converter=_f)
-    y0: Float[Array, " n_y"] = eqx.field(converter=_f)
+    a: Float[Array, "n_y na"] = eqx.field(converter=float_array)
+    b: Float[Array, "n_y n_u nb"] = eqx.field(converter=float_array)
+    c: Float[Array, "n_y nc"] = eqx.field(converter=float_array)
+    noise_variance: Float[Array, " n_y"] = eqx.field(converter=float_array)
+    u0: Float[Array, " n_u"] = eqx.field(converter=float_array)
+    y0: Float[Array, " n_y"] = eqx.field(converter=float_array)
     nk: int = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     method: str = eqx.field(static=True, default="arx")
@@ -65,8 +65,6 @@ class PolyModel(eqx.Module):
         blocks = [
             _miso_ss(self.a[i], self.b[i], self.c[i], self.nk) for i in range(self.a.shape[0])
         ]
-        import jax.scipy.linalg as jsl
-
         A = jsl.block_diag(*[bl[0] for bl in blocks])
         B = jnp.concatenate([bl[1] for bl in blocks], axis=0)
         C = jsl.block_diag(*[bl[2][None, :] for bl in blocks])
@@ -84,21 +82,6 @@ class PolyModel(eqx.Module):
             dt=self.dt,
             method=self.method,
         )
-
-    def predict(
-        self,
-        data: IOData,
-        *,
-        horizon: int | None = 1,
-        x0="estimate",
-        init_samples: int | None = None,
-    ) -> Array:
-        """As `StateSpaceModel.predict` (the state is the observer-canonical one)."""
-        return self.to_ss().predict(data, horizon=horizon, x0=x0, init_samples=init_samples)
-
-    def simulate(self, u, *, x0=None) -> Array:
-        """Free-run output for input samples `u`."""
-        return self.to_ss().simulate(u, x0=x0)
 
 
 def _miso_ss(a, b, c, nk: int):
@@ -118,9 +101,7 @@ def _miso_ss(a, b, c, nk: int):
 
 
 def _check_orders(na, nb, nc, nk):
-    for name, v, lo in (("na", na, 0), ("nb", nb, 1), ("nc", nc, 0), ("nk", nk, 0)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-            raise ValueError(f"`{name}` must be an int >= {lo}; got {v!r}")
+    require_ints(("na", na, 0), ("nb", nb, 1), ("nc", nc, 0), ("nk", nk, 0))
 
 
 def _regressors(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int, t0: int) -> np.ndarray:
@@ -160,7 +141,7 @@ def arx(
     _check_orders(na, nb, 0, nk)
     exps, U, Y, u0, y0 = _prep(data, detrend)
     t0 = max(na, nk + nb - 1)
-    a, b, var = [], [], []
+    thetas, var = [], []
     for i in range(Y[0].shape[1]):
         Phi = np.concatenate([_regressors(u, y[:, i], na, nb, nk, t0) for u, y in zip(U, Y)])
         tgt = np.concatenate([y[t0:, i] for y in Y])
@@ -169,20 +150,25 @@ def arx(
                 f"`data` has too few samples ({Phi.shape[0]}) for {Phi.shape[1]} ARX parameters"
             )
         th, *_ = np.linalg.lstsq(Phi, tgt, rcond=None)
-        a.append(th[:na])
-        b.append(th[na:].reshape(U[0].shape[1], nb))
+        thetas.append(th)
         var.append(np.mean((tgt - Phi @ th) ** 2))
+    return _poly_model(thetas, var, na, nb, nk, u0, y0, exps[0].dt, "arx")
+
+
+def _split(theta, na: int, nb: int, m: int):
+    """`(a, b, c)` from parameter vectors `[a (na), b (m x nb, row-major), c]` (last axis)."""
+    lead = theta.shape[:-1]
+    nab = na + m * nb
+    return theta[..., :na], theta[..., na:nab].reshape(lead + (m, nb)), theta[..., nab:]
+
+
+def _poly_model(thetas, variances, na, nb, nk, u0, y0, dt, method) -> PolyModel:
+    """The `PolyModel` of one parameter vector (see `_split`) and noise variance per output."""
+    a, b, c = _split(np.array(thetas), na, nb, np.shape(u0)[0])
     return PolyModel(
-        a=np.array(a).reshape(len(a), na),
-        b=np.array(b),
-        c=np.zeros((len(a), 0)),
-        noise_variance=np.array(var),
-        u0=u0,
-        y0=y0,
-        nk=nk,
-        dt=exps[0].dt,
-        method="arx",
-    )
+        a=a, b=b, c=c, noise_variance=np.array(variances), u0=u0, y0=y0, nk=nk, dt=dt,
+        method=method,
+    )  # fmt: skip
 
 
 def _els(U, Y, i, na, nb, nc, nk, t0, iters=10):
@@ -221,9 +207,7 @@ def _pem_residual(theta, args):
     """One-step prediction errors e = (A/C) y - (B/C) u, Eq. 25, for all experiments."""
     U, Y, na, nb, nc, nk, t0 = args
     m = U[0].shape[1]
-    a = theta[:na]
-    b = theta[na : na + m * nb].reshape(m, nb)
-    c = theta[na + m * nb :]
+    a, b, c = _split(theta, na, nb, m)
     out = []
     for u, y in zip(U, Y):
         N = y.shape[0]
@@ -286,7 +270,7 @@ def armax(
     m = U[0].shape[1]
     t0 = max(na, nk + nb - 1, nc)
     Uj = tuple(jnp.asarray(u) for u in U)
-    a, b, c, var = [], [], [], []
+    thetas, var = [], []
     for i in range(Y[0].shape[1]):
         th0 = _els(U, Y, i, na, nb, nc, nk, t0)
         Yi = tuple(jnp.asarray(y[:, i]) for y in Y)
@@ -296,22 +280,9 @@ def armax(
             th = th0
         th[na + m * nb :] = _reflect(th[na + m * nb :])
         r = np.asarray(_pem_residual(jnp.asarray(th), (Uj, Yi, na, nb, nc, nk, t0)))
-        a.append(th[:na])
-        b.append(th[na : na + m * nb].reshape(m, nb))
-        c.append(th[na + m * nb :])
+        thetas.append(th)
         var.append(np.mean(r**2))
-    n_y = len(a)
-    return PolyModel(
-        a=np.array(a).reshape(n_y, na),
-        b=np.array(b),
-        c=np.array(c).reshape(n_y, nc),
-        noise_variance=np.array(var),
-        u0=u0,
-        y0=y0,
-        nk=nk,
-        dt=exps[0].dt,
-        method="armax",
-    )
+    return _poly_model(thetas, var, na, nb, nk, u0, y0, exps[0].dt, "armax")
 
 
 class OrderSearch(eqx.Module):
@@ -342,8 +313,6 @@ def select_order(
     - `criterion="aic"`: the smallest $\sum_i N \log \hat\sigma_i^2 + 2 d$ on `train`
       ($d$ parameters, $N$ samples): Akaike's criterion.
     """
-    from ._metrics import fit_percent
-
     if criterion not in ("fit", "aic"):
         raise ValueError(f"`criterion` must be 'fit' or 'aic'; got {criterion!r}")
     if criterion == "fit" and validation is None:

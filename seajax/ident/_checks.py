@@ -42,6 +42,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ._data import experiments
+
 __all__ = [
     "IdentificationWarning",
     "ExcitationWarning",
@@ -49,6 +51,8 @@ __all__ = [
     "UndefinedScoreWarning",
     "ShortRecordWarning",
     "excitation_order",
+    "is_int",
+    "require_ints",
     "PE_RTOL",
     "MIN_SCORED",
     "SAMPLES_PER_PARAMETER",
@@ -77,6 +81,19 @@ class UndefinedScoreWarning(IdentificationWarning):
 
 class ShortRecordWarning(IdentificationWarning):
     """Too few scored samples, or too few estimation samples per parameter."""
+
+
+def is_int(value, minimum: int) -> bool:
+    """`value` is an int (a Python or NumPy integer, not a bool) >= `minimum`."""
+    return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= minimum
+
+
+def require_ints(*checks: tuple[str, object, int]) -> None:
+    """`ValueError` naming the first `(name, value, minimum)` whose value is not an int >=
+    its minimum (the check of every count and order argument in `seajax.ident`)."""
+    for name, value, minimum in checks:
+        if not is_int(value, minimum):
+            raise ValueError(f"`{name}` must be an int >= {minimum}; got {value!r}")
 
 
 def _windows(U: Sequence[np.ndarray], k: int) -> int:
@@ -132,10 +149,7 @@ def excitation_order(
     the first rank-deficient Hankel matrix (1.0 if none up to `k`). `k` is `max_order`,
     or less on a record too short for a full-rank Hankel matrix of that many block rows.
     """
-    from ._data import experiments
-
-    if isinstance(max_order, bool) or not isinstance(max_order, (int, np.integer)) or max_order < 1:
-        raise ValueError(f"`max_order` must be an int >= 1; got {max_order!r}")
+    require_ints(("max_order", max_order, 1))
     if not (isinstance(rtol, (int, float, np.floating)) and 0 < rtol < 1):
         raise ValueError(f"`rtol` must be a number in (0, 1); got {rtol!r}")
     exps = experiments(data)

@@ -152,6 +152,14 @@ def _undefined(ys: np.ndarray, hs: np.ndarray, skip: int, names, values: dict) -
     return tuple(rows)
 
 
+def by_reason(undefined, where: str = "") -> dict:
+    """`(output, score, reason)` rows -> `{reason: [(output, score, where), ...]}`."""
+    groups: dict = {}
+    for output, name, reason in undefined:
+        groups.setdefault(reason, []).append((output, name, where))
+    return groups
+
+
 def undefined_message(groups: dict) -> str:
     """One line per reason: `{reason: [(output, score, where), ...]}` -> text."""
     parts = []
@@ -217,11 +225,10 @@ def score(
         {k: np.asarray(v) for k, v in values.items()},
     )
     if warn and undefined:
-        groups: dict = {}
-        for o, sc, r in undefined:
-            groups.setdefault(r, []).append((o, sc, ""))
         warnings.warn(
-            f"{horizon} scores: {undefined_message(groups)}", UndefinedScoreWarning, stacklevel=2
+            f"{horizon} scores: {undefined_message(by_reason(undefined))}",
+            UndefinedScoreWarning,
+            stacklevel=2,
         )
     return Scores(
         **values,
@@ -303,10 +310,8 @@ def compare(
         warn=False,
     )
     if warn and sc.undefined:
-        groups: dict = {}
-        for o, k, r in sc.undefined:
-            groups.setdefault(r, []).append((o, k, ""))
         who = f"{name}: " if name else ""
+        groups = by_reason(sc.undefined)
         warnings.warn(
             f"{who}{label} scores on {data.source or 'the data'}: {undefined_message(groups)}",
             UndefinedScoreWarning,

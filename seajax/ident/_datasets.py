@@ -8,8 +8,10 @@ from __future__ import annotations
 import importlib.resources as ir
 
 import numpy as np
+import scipy.io
 
-from ._data import IOData, load_csv
+from ._data import IOData
+from ._loaders import load_csv, load_mat
 
 __all__ = ["load_emps", "load_cascaded_tanks", "EMPSRecord"]
 
@@ -24,15 +26,20 @@ def load_cascaded_tanks() -> IOData:
         d = load_csv(
             path, inputs=["u"], outputs=["y"], dt=4.0, input_units=["V"], output_units=["V"]
         )
+    return _shipped(d, "cascaded_tanks_estimation.csv")
+
+
+def _shipped(d: IOData, source: str) -> IOData:
+    """`d` with `source` the shipped file's name (not the temporary path it was read from)."""
     return IOData(
         d.u,
         d.y,
         d.dt,
-        input_names=("u",),
-        output_names=("y",),
-        input_units=("V",),
-        output_units=("V",),
-        source="cascaded_tanks_estimation.csv",
+        input_names=d.input_names,
+        output_names=d.output_names,
+        input_units=d.input_units,
+        output_units=d.output_units,
+        source=source,
     )
 
 
@@ -48,28 +55,14 @@ class EMPSRecord:
 
 def load_emps() -> EMPSRecord:
     """EMPS ball-screw positioning drive (Janot, Gautier, Brunot 2019), 24841 samples at 1 ms."""
-    import scipy.io
-
     ref = ir.files("seajax.data").joinpath("DATA_EMPS.mat")
     with ir.as_file(ref) as path:
         raw = scipy.io.loadmat(path)
-        from ._data import load_mat
-
         d = load_mat(
             path, inputs=["vir"], outputs=["qm"], time="t", input_units=["V"], output_units=["m"]
         )
-    data = IOData(
-        d.u,
-        d.y,
-        d.dt,
-        input_names=("vir",),
-        output_names=("qm",),
-        input_units=("V",),
-        output_units=("m",),
-        source="DATA_EMPS.mat",
-    )
     return EMPSRecord(
-        data,
+        _shipped(d, "DATA_EMPS.mat"),
         np.asarray(raw["qg"], float).ravel(),
         float(raw["gtau"].item()),
         float(raw["kp"].item()),

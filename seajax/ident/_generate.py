@@ -31,6 +31,11 @@ import jax.random as jr
 import numpy as np
 from jaxtyping import PRNGKeyArray
 
+from .._params import SEAParams
+from .._plant.load import forearm_load, min_jerk_elbow, sinusoidal_elbow
+from .._plant.simulate import simulate
+from .._plant.stepper import stepper_mechanical
+from ._checks import require_ints
 from ._data import IOData
 from ._signals import multisine, prbs, random_steps
 
@@ -45,18 +50,16 @@ def elbow_load(t, params, *, profile: str = "sinusoidal", period: float = 2.0) -
     `profile`: "sinusoidal" (repeated flexion/extension, `period` s), "min_jerk" (one
     flexion lasting `period` s, then held) or "none" (zero).
     """
-    import seajax
-
     t = jnp.asarray(t)
     if profile == "none":
         return np.zeros(t.shape)
     if profile == "sinusoidal":
-        theta = seajax.sinusoidal_elbow(t, period=period)
+        theta = sinusoidal_elbow(t, period=period)
     elif profile == "min_jerk":
-        theta = seajax.min_jerk_elbow(t, duration=period)
+        theta = min_jerk_elbow(t, duration=period)
     else:
         raise ValueError(f"`profile` must be 'sinusoidal', 'min_jerk' or 'none'; got {profile!r}")
-    return np.asarray(seajax.forearm_load(theta, params))
+    return np.asarray(forearm_load(theta, params))
 
 
 def _doublets(key, n, hold_min, hold_max, amp):
@@ -116,17 +119,14 @@ def sea_dataset(
 
     **Returns:** `IOData` with outputs `("v1", "v2")` in m/s.
     """
-    import seajax
-
-    params = seajax.SEAParams() if params is None else params
+    params = SEAParams() if params is None else params
     if model not in ("stepper", "linear"):
         raise ValueError(f"`model` must be 'stepper' or 'linear'; got {model!r}")
     if excitation not in ("doublets", "prbs", "steps", "multisine"):
         raise ValueError(
             f"`excitation` must be 'doublets', 'prbs', 'steps' or 'multisine'; got {excitation!r}"
         )
-    if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 10):
-        raise ValueError(f"`n_samples` must be an int >= 10; got {n_samples!r}")
+    require_ints(("n_samples", n_samples, 10))
     if not (dt > 0):
         raise ValueError(f"`dt` must be > 0 s; got {dt!r}")
     if not (noise_std >= 0):
@@ -169,7 +169,7 @@ def sea_dataset(
             )
         )[:, 0]
         u_plant = np.stack([w, duty, f_load], axis=1)
-        xs = seajax.simulate(
+        xs = simulate(
             params,
             jnp.asarray(u_plant),
             jnp.asarray(ts),
@@ -179,7 +179,7 @@ def sea_dataset(
             rtol=rtol,
             atol=atol,
         )
-        mech = np.asarray(seajax.stepper_mechanical(xs, params))
+        mech = np.asarray(stepper_mechanical(xs, params))
         y = mech[:, [1, 3]]
         u = np.stack([w, duty], axis=1)
         names, units = ("omega_cmd", "duty"), ("rad/s", "1")
@@ -199,7 +199,7 @@ def sea_dataset(
                 )[:, 0]
             )
         u = np.stack([w - f_load, f_rec], axis=1)
-        xs = seajax.simulate(
+        xs = simulate(
             params, jnp.asarray(u), jnp.asarray(ts), model="linear", hold="zoh", method="exact"
         )
         y = np.asarray(xs)[:, [1, 3]]

@@ -43,6 +43,8 @@ from ._checks import (
     ShortRecordWarning,
     UndefinedScoreWarning,
     excitation_order,
+    is_int,
+    require_ints,
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, split, split_sizes
@@ -132,10 +134,6 @@ class IdentifyResult(eqx.Module):
                 "warnings": list(self.family_warnings.get(k, ())),
             }
         return out
-
-
-def _is_int(v, lo: int) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= lo
 
 
 def _nn_params(n_u: int, n_y: int) -> int:
@@ -247,13 +245,10 @@ def identify(
         orders = tuple(orders)
     except TypeError:
         orders = (orders,)
-    if not orders or not all(_is_int(v, 1) for v in orders):
+    if not orders or not all(is_int(v, 1) for v in orders):
         raise ValueError(f"`orders` must be a non-empty sequence of ints >= 1; got {orders!r}")
     orders = tuple(int(v) for v in orders)
-    if not _is_int(max_order, 1):
-        raise ValueError(f"`max_order` must be an int >= 1; got {max_order!r}")
-    if not _is_int(nn_epochs, 1):
-        raise ValueError(f"`nn_epochs` must be an int >= 1; got {nn_epochs!r}")
+    require_ints(("max_order", max_order, 1), ("nn_epochs", nn_epochs, 1))
     if not isinstance(detrend, (bool, np.bool_)):
         raise ValueError(f"`detrend` must be True or False; got {detrend!r}")
     src = data.source or "`data`"

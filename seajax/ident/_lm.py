@@ -7,7 +7,8 @@ divided by 10 after an accepted step; the validation criterion is evaluated afte
 epoch, the best parameters are kept, and training stops after `max_fail` epochs without
 a validation improvement, when no step lowers the cost, when $\|J^\top r\| <$ `min_grad`,
 or after `epochs` epochs. `optimistix.least_squares` does not offer early stopping on a
-separate block between steps, hence this loop (written as one `lax.while_loop`).
+separate block between steps, hence this loop (written as one `lax.while_loop`); its
+stopping state is the `EarlyStopping` record that the Adam loop of `nn` carries too.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import jax.numpy as jnp
 import lineax as lx
 from jaxtyping import Array, Float
 
-__all__ = ["trainlm", "STOP_CODES"]
+from ._early_stopping import EarlyStopping
 
-STOP_CODES = ("max_epochs", "validation", "mu_max", "min_grad")  # by stop code 0-3
+__all__ = ["trainlm"]
 
 
 def trainlm(
@@ -38,22 +39,23 @@ def trainlm(
     jacobian: Callable[[Array], Array] | None = None,
     use_val=True,
     best_val0=None,
-) -> dict:
+) -> tuple[Array, EarlyStopping]:
     """Run the loop from `theta0`; `resid(theta)` the residual vector, `val(theta)` the
-    validation criterion (lower is better), `train_metric(cost)` what `tr` records.
+    validation criterion (lower is better), `train_metric(cost)` what the training
+    history records.
 
-    **Returns:** a dict with `theta` (last), `best_theta` (best on validation), `tr`, `va`
-    (per-epoch histories, NaN after the stop), `epoch` (epochs run), `best_epoch` and
-    `code` (see `STOP_CODES`).
+    **Returns:** `(theta, stopping)`: the last parameters and the finished
+    `EarlyStopping` record (`best` the best parameters on validation, the histories,
+    `epoch`, `best_epoch` and `code`, see `_early_stopping.STOP_CODES`).
     """
     P = theta0.shape[0]
     jac = jax.jacfwd(resid) if jacobian is None else jacobian
 
-    def cond(s):
-        return (s["epoch"] < epochs) & (s["code"] < 0)
+    def cond(carry):
+        return carry[2].running(epochs)
 
-    def body(s):
-        theta, mu = s["theta"], s["mu"]
+    def body(carry):
+        theta, mu, es = carry
         r = resid(theta)
         cost = jnp.sum(r**2)
         J = jac(theta)
@@ -78,39 +80,10 @@ def trainlm(
         theta = jnp.where(ok, th_new, theta)
         mu = jnp.where(ok, mu_c * 0.1, mu_c)
         tr = train_metric(jnp.where(ok, c_new, cost))
-        va = val(theta)
-        improved = va < s["best_val"]
-        fails = jnp.where(improved, 0, s["fails"] + 1)
-        code = jnp.where(use_val & (fails >= max_fail), 1, -1)
-        code = jnp.where(~ok, 2, code)
-        code = jnp.where(jnp.linalg.norm(g) < min_grad, 3, code)
-        return dict(
-            theta=theta,
-            mu=mu,
-            epoch=s["epoch"] + 1,
-            best_theta=jnp.where(improved, theta, s["best_theta"]),
-            best_val=jnp.where(improved, va, s["best_val"]),
-            best_epoch=jnp.where(improved, s["epoch"] + 1, s["best_epoch"]),
-            fails=fails,
-            code=code,
-            tr=s["tr"].at[s["epoch"]].set(tr),
-            va=s["va"].at[s["epoch"]].set(va),
-        )
+        es = es.record(theta, tr, val(theta), patience=max_fail, use_val=use_val)
+        es = es.stop(~ok, 2).stop(jnp.linalg.norm(g) < min_grad, 3)
+        return theta, mu, es
 
-    nan = jnp.full(epochs, jnp.nan, theta0.dtype)
-    best0 = jnp.asarray(jnp.inf, theta0.dtype) if best_val0 is None else best_val0
-    s0 = dict(
-        theta=theta0,
-        mu=jnp.asarray(mu0, theta0.dtype),
-        epoch=jnp.asarray(0),
-        best_theta=theta0,
-        best_val=best0,
-        best_epoch=jnp.asarray(0),
-        fails=jnp.asarray(0),
-        code=jnp.asarray(-1),
-        tr=nan,
-        va=nan,
-    )
-    s = jax.lax.while_loop(cond, body, s0)
-    s["code"] = jnp.where(s["code"] < 0, 0, s["code"])
-    return s
+    es0 = EarlyStopping.start(theta0, epochs, theta0.dtype, best_val0)
+    theta, _, es = jax.lax.while_loop(cond, body, (theta0, jnp.asarray(mu0, theta0.dtype), es0))
+    return theta, es.finish()

@@ -29,7 +29,7 @@ from jaxtyping import PRNGKeyArray
 
 from ._arx import armax, arx
 from ._compare import compare
-from ._data import IOData, split
+from ._data import split
 from ._datasets import load_cascaded_tanks, load_emps
 from ._metrics import fit_percent, rmse
 from ._nn import nn
@@ -206,7 +206,3 @@ def emps_study(*, key: PRNGKeyArray, horizons=(10, 100), nn_epochs: int = 300) -
     )
     out["models"] = fams
     return out
-
-
-def _tanks_data() -> IOData:  # pragma: no cover - notebook helper
-    return load_cascaded_tanks()

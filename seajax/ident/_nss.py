@@ -54,9 +54,11 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._data import IOData
-from ._lm import STOP_CODES, trainlm
-from ._statespace import check_init_samples, horizon_label, initial_label
+from ._checks import require_ints
+from ._data import IOData, float_array
+from ._early_stopping import TrainingResult
+from ._lm import trainlm
+from ._statespace import horizon_label, initial_label, initial_state
 
 __all__ = ["CascadeParams", "NSSModel", "NSSFit", "nss"]
 
@@ -72,10 +74,6 @@ def _mixed(a):
 _ACTIVATIONS = {"tanh": jnp.tanh, "mixed": _mixed}
 
 
-def _f(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.result_type(float))
-
-
 def _inv_softplus(y):
     return np.log(np.expm1(y))
 
@@ -88,12 +86,12 @@ class CascadeParams(eqx.Module):
     `bias` $b_{ij}$ is free; `pump` $\kappa$ (1/s after $r$, per V).
     """
 
-    torricelli: Float[Array, " 2"] = eqx.field(converter=_f)
-    linear: Float[Array, " 2"] = eqx.field(converter=_f)
-    in_weight: Float[Array, "2 hidden"] = eqx.field(converter=_f)
-    bias: Float[Array, "2 hidden"] = eqx.field(converter=_f)
-    out_weight: Float[Array, "2 hidden"] = eqx.field(converter=_f)
-    pump: Float[Array, ""] = eqx.field(converter=_f)
+    torricelli: Float[Array, " 2"] = eqx.field(converter=float_array)
+    linear: Float[Array, " 2"] = eqx.field(converter=float_array)
+    in_weight: Float[Array, "2 hidden"] = eqx.field(converter=float_array)
+    bias: Float[Array, "2 hidden"] = eqx.field(converter=float_array)
+    out_weight: Float[Array, "2 hidden"] = eqx.field(converter=float_array)
+    pump: Float[Array, ""] = eqx.field(converter=float_array)
 
 
 class NSSModel(eqx.Module):
@@ -111,8 +109,8 @@ class NSSModel(eqx.Module):
     """
 
     params: CascadeParams
-    level_mean: Float[Array, ""] = eqx.field(converter=_f)
-    level_std: Float[Array, ""] = eqx.field(converter=_f)
+    level_mean: Float[Array, ""] = eqx.field(converter=float_array)
+    level_std: Float[Array, ""] = eqx.field(converter=float_array)
     dt: float = eqx.field(static=True)
     substeps: int = eqx.field(static=True)
     activation: str = eqx.field(static=True, default="mixed")
@@ -204,13 +202,10 @@ class NSSModel(eqx.Module):
         initial_label(x0)
         if data.n_u != 1 or data.n_y != 1:
             raise ValueError(f"`data` must have n_u=1, n_y=1; got {data.n_u}, {data.n_y}")
-        check_init_samples(init_samples, data.n_samples)
-        if isinstance(x0, str):
-            if x0 == "estimate":
-                w = data.n_samples if init_samples is None else int(init_samples)
-                x0 = self.estimate_x0(data.u[:w], data.y[:w])
-            else:
-                x0 = jnp.zeros(2, self.level_mean.dtype)
+        x0 = initial_state(
+            x0, init_samples, data.n_samples,
+            lambda w: self.estimate_x0(data.u[:w], data.y[:w]), jnp.zeros(2, self.level_mean.dtype),
+        )  # fmt: skip
         return self.simulate(data.u, x0=x0)
 
 
@@ -246,7 +241,7 @@ def _estimate_x0(model: NSSModel, u, y):
     return sol.value
 
 
-class NSSFit(eqx.Module):
+class NSSFit(TrainingResult):
     """Result of `nss`: the model (best-validation parameters) and the training history.
 
     `train_rmse`, `val_rmse` (V): per epoch, the free-run RMSE on the estimation block
@@ -263,10 +258,6 @@ class NSSFit(eqx.Module):
     epochs_run: Array
     best_epoch: Array
     stop_code: Array
-
-    @property
-    def stop_reason(self) -> str:
-        return STOP_CODES[int(self.stop_code)]
 
 
 def nss(
@@ -327,15 +318,10 @@ def nss(
         raise ValueError(
             f"`train` and `validation` must have the same dt; got {train.dt} and {validation.dt}"
         )
-    for name, v, lo in (
-        ("hidden", hidden, 0),
-        ("substeps", substeps, 1),
-        ("epochs", epochs, 1),
-        ("max_fail", max_fail, 1),
-        ("init_samples", init_samples, 1),
-    ):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-            raise ValueError(f"`{name}` must be an int >= {lo}; got {v!r}")
+    require_ints(
+        ("hidden", hidden, 0), ("substeps", substeps, 1), ("epochs", epochs, 1),
+        ("max_fail", max_fail, 1), ("init_samples", init_samples, 1),
+    )  # fmt: skip
     if init_samples >= validation.n_samples:
         raise ValueError(
             f"`init_samples` must be < the validation length {validation.n_samples}; "
@@ -377,16 +363,9 @@ def nss(
     # max_fail, mu and min_grad travel as arrays: a new value does not recompile
     num = (jnp.asarray(max_fail), jnp.asarray(mu, dtype), jnp.asarray(min_grad, dtype))
     blocks = (train.u, train.y, validation.u, validation.y)
-    out = _train_lm(model, x0, *blocks, int(init_samples), int(epochs), *num)
-    best, x0_best, tr, va, n_run, best_ep, code = out
+    best, x0_best, es = _train_lm(model, x0, *blocks, int(init_samples), int(epochs), *num)
     return NSSFit(
-        model=best,
-        x0_train=x0_best,
-        train_rmse=tr,
-        val_rmse=va,
-        epochs_run=n_run,
-        best_epoch=best_ep,
-        stop_code=code,
+        model=best, x0_train=x0_best, train_rmse=es.train, val_rmse=es.val, **es.result_fields()
     )
 
 
@@ -411,10 +390,10 @@ def _train_lm(model, x0, u, y, uv, yv, n_init: int, epochs: int, max_fail, mu0, 
         return jnp.where(jnp.isfinite(r), r, jnp.inf)
 
     n_res = y.shape[0]
-    st = trainlm(
+    _, es = trainlm(
         resid, theta0, val=val_rmse, epochs=epochs, max_fail=max_fail, mu0=mu0,
         min_grad=min_grad, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res) * s,
         best_val0=val_rmse(theta0),
     )  # fmt: skip
-    best, xb = split_theta(st["best_theta"])
-    return best, xb, st["tr"], st["va"], st["epoch"], st["best_epoch"], st["code"]
+    best, xb = split_theta(es.best)
+    return best, xb, es

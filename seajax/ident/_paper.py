@@ -37,43 +37,15 @@ __all__ = [
 ]
 
 # Paper Table 6 (reference column only): (model, output) -> scores
+_TABLE6_SCORES = ("mean", "sd", "mae", "rmse", "nrmse", "pearson", "spearman")
 PAPER_TABLE6 = {
-    ("ANN", "v1"): dict(
-        mean=1.1494,
-        sd=0.6980,
-        mae=0.1882,
-        rmse=0.2684,
-        nrmse=0.2376,
-        pearson=0.9330,
-        spearman=0.8881,
-    ),
-    ("ANN", "v2"): dict(
-        mean=1.1737,
-        sd=0.6242,
-        mae=0.0335,
-        rmse=0.0612,
-        nrmse=0.0612,
-        pearson=0.9952,
-        spearman=0.8929,
-    ),
-    ("ARMAX", "v1"): dict(
-        mean=1.1298,
-        sd=0.7449,
-        mae=0.2762,
-        rmse=0.3689,
-        nrmse=0.3242,
-        pearson=0.8686,
-        spearman=0.6797,
-    ),
-    ("ARMAX", "v2"): dict(
-        mean=1.1745,
-        sd=0.6183,
-        mae=0.0422,
-        rmse=0.0603,
-        nrmse=0.0511,
-        pearson=0.9953,
-        spearman=0.8197,
-    ),
+    key: dict(zip(_TABLE6_SCORES, row))
+    for key, row in (
+        (("ANN", "v1"), (1.1494, 0.6980, 0.1882, 0.2684, 0.2376, 0.9330, 0.8881)),
+        (("ANN", "v2"), (1.1737, 0.6242, 0.0335, 0.0612, 0.0612, 0.9952, 0.8929)),
+        (("ARMAX", "v1"), (1.1298, 0.7449, 0.2762, 0.3689, 0.3242, 0.8686, 0.6797)),
+        (("ARMAX", "v2"), (1.1745, 0.6183, 0.0422, 0.0603, 0.0511, 0.9953, 0.8197)),
+    )
 }
 PAPER_SS_FIT = {"v1": 53.0, "v2": 72.8}  # %, Sec. 3.1 (quoted as 0.530 and 0.728)
 
@@ -200,6 +172,7 @@ def plot_comparison(comparison: Comparison, data: IOData, *, title: str = ""):
 
     **Returns:** a `matplotlib.figure.Figure` (nothing is written to disk).
     """
+    # imported here: matplotlib (about 0.5 s) only for figures, not for `import seajax.ident`
     from matplotlib.figure import Figure
 
     n_y = data.n_y

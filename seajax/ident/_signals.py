@@ -13,6 +13,8 @@ import jax.random as jr
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from ._checks import require_ints
+
 __all__ = ["prbs", "multisine", "chirp", "random_steps"]
 
 # Feedback taps (1-based) of maximum-length Fibonacci LFSRs, order -> taps.
@@ -38,8 +40,7 @@ _TAPS = {
 
 
 def _check_n(n, name="n"):
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ValueError(f"`{name}` must be an int >= 2; got {n!r}")
+    require_ints((name, n, 2))
 
 
 def _mls(order: int) -> np.ndarray:
@@ -130,6 +131,7 @@ def chirp(
     n: int, *, dt: float, f0: float, f1: float, amplitude: float = 1.0, method: str = "linear"
 ) -> Float[Array, "n 1"]:
     r"""Swept sine from `f0` to `f1` Hz over the record, peak `amplitude` (`scipy.signal.chirp`)."""
+    # imported here: scipy.signal alone would add about 0.9 s to `import seajax.ident`
     import scipy.signal
 
     _check_n(n)

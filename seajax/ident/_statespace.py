@@ -9,19 +9,17 @@ simulation, $k$-step prediction and initial-state estimation are written once, i
 
 from __future__ import annotations
 
+import abc
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._data import IOData
+from ._data import IOData, float_array
 
-__all__ = ["StateSpaceModel", "horizon_label", "initial_label"]
-
-
-def _f(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+__all__ = ["LinearPredictor", "StateSpaceModel", "horizon_label", "initial_label", "initial_state"]
 
 
 def horizon_label(horizon) -> str:
@@ -58,6 +56,18 @@ def check_init_samples(init_samples, n_samples: int) -> int | None:
             f"`init_samples` must be an int in [1, {n_samples}] or None; got {init_samples!r}"
         )
     return None if init_samples is None else int(init_samples)
+
+
+def initial_state(x0, init_samples, n_samples: int, estimate, zero):
+    """The initial state of the `x0` protocol of `predict` (after `initial_label(x0)`):
+    `"estimate"`: `estimate(w)` on the first `w` samples (`init_samples`, default all
+    `n_samples`), `"zero"`: `zero`, an array: itself; `init_samples` is checked first."""
+    check_init_samples(init_samples, n_samples)
+    if not isinstance(x0, str):
+        return x0
+    if x0 == "zero":
+        return zero
+    return estimate(n_samples if init_samples is None else int(init_samples))
 
 
 def _free_run(A, B, C, D, u, x0):
@@ -120,7 +130,59 @@ def _estimate_x0(A, B, C, D, K, u, y, horizon: int | None):
     return x / s
 
 
-class StateSpaceModel(eqx.Module):
+class LinearPredictor(eqx.Module):
+    """Base of the linear models (`StateSpaceModel`, `PolyModel`): simulation and
+    prediction, written once, on the innovation form `to_ss()`."""
+
+    @abc.abstractmethod
+    def to_ss(self) -> StateSpaceModel:
+        """The innovation-form `StateSpaceModel` with the same input-output and noise behaviour."""
+
+    def predict(
+        self,
+        data: IOData,
+        *,
+        horizon: int | None = 1,
+        x0="estimate",
+        init_samples: int | None = None,
+    ) -> Array:
+        """Model output on `data`: `horizon=None` free run, `1` one-step, `k` k-step ahead.
+
+        A `k`-step prediction of `y[t]` uses measured outputs up to `t - k` (the Kalman
+        predictor with gain `K`), then the model alone; the first `k - 1` samples have no
+        such data and are the free run from `x0`. `x0`: `"estimate"` (least squares on this
+        record, as MATLAB's `compare`; or on its first `init_samples` samples only, the
+        fair match to a NARX model's measured initial lags), `"zero"` or an array (n_x,)
+        (of a `PolyModel`: the state of its observer canonical form, `to_ss()`).
+
+        **Returns:** `yhat` of shape `(times, n_y)` in output units.
+        """
+        ss = self.to_ss()
+        horizon_label(horizon)
+        initial_label(x0)
+        u, y = ss._uy(data)
+        h = None if horizon is None else int(horizon)
+        x0 = initial_state(
+            x0, init_samples, data.n_samples,
+            lambda w: _estimate_x0(ss.A, ss.B, ss.C, ss.D, ss.K, u[:w], y[:w], h),
+            jnp.zeros(ss.n_x, ss.A.dtype),
+        )  # fmt: skip
+        x0 = jnp.asarray(x0, ss.A.dtype)
+        if x0.shape != (ss.n_x,):
+            raise ValueError(f"`x0` must have shape ({ss.n_x},); got {x0.shape}")
+        return ss.y0 + _predict(ss.A, ss.B, ss.C, ss.D, ss.K, u, y, x0, h)
+
+    def simulate(self, u: Float[Array, "times n_u"], *, x0=None) -> Array:
+        """Free-run output for input samples `u` (in input units), from `x0` (default 0)."""
+        ss = self.to_ss()
+        u = jnp.asarray(u, ss.A.dtype)
+        if u.ndim != 2 or u.shape[1] != ss.B.shape[1]:
+            raise ValueError(f"`u` must have shape (times, {ss.B.shape[1]}); got {u.shape}")
+        x0 = jnp.zeros(ss.n_x, ss.A.dtype) if x0 is None else jnp.asarray(x0, ss.A.dtype)
+        return ss.y0 + _free_run(ss.A, ss.B, ss.C, ss.D, u - ss.u0, x0)
+
+
+class StateSpaceModel(LinearPredictor):
     r"""Discrete-time linear model in innovation form, operating point `(u0, y0)`.
 
     $$x_{t+1} = A x_t + B (u_t - u_0) + K e_t,\quad y_t = y_0 + C x_t + D (u_t - u_0) + e_t$$
@@ -132,16 +194,16 @@ class StateSpaceModel(eqx.Module):
     subspace step (empty for models not from `n4sid`), `method` (str).
     """
 
-    A: Float[Array, "n_x n_x"] = eqx.field(converter=_f)
-    B: Float[Array, "n_x n_u"] = eqx.field(converter=_f)
-    C: Float[Array, "n_y n_x"] = eqx.field(converter=_f)
-    D: Float[Array, "n_y n_u"] = eqx.field(converter=_f)
-    K: Float[Array, "n_x n_y"] = eqx.field(converter=_f)
-    noise_cov: Float[Array, "n_y n_y"] = eqx.field(converter=_f)
-    u0: Float[Array, " n_u"] = eqx.field(converter=_f)
-    y0: Float[Array, " n_y"] = eqx.field(converter=_f)
+    A: Float[Array, "n_x n_x"] = eqx.field(converter=float_array)
+    B: Float[Array, "n_x n_u"] = eqx.field(converter=float_array)
+    C: Float[Array, "n_y n_x"] = eqx.field(converter=float_array)
+    D: Float[Array, "n_y n_u"] = eqx.field(converter=float_array)
+    K: Float[Array, "n_x n_y"] = eqx.field(converter=float_array)
+    noise_cov: Float[Array, "n_y n_y"] = eqx.field(converter=float_array)
+    u0: Float[Array, " n_u"] = eqx.field(converter=float_array)
+    y0: Float[Array, " n_y"] = eqx.field(converter=float_array)
     dt: float = eqx.field(static=True)
-    singular_values: Float[Array, " n_sv"] = eqx.field(converter=_f, default=())
+    singular_values: Float[Array, " n_sv"] = eqx.field(converter=float_array, default=())
     method: str = eqx.field(static=True, default="")
 
     @property
@@ -161,44 +223,6 @@ class StateSpaceModel(eqx.Module):
             )
         return data.u - self.u0, data.y - self.y0
 
-    def predict(
-        self,
-        data: IOData,
-        *,
-        horizon: int | None = 1,
-        x0="estimate",
-        init_samples: int | None = None,
-    ) -> Array:
-        """Model output on `data`: `horizon=None` free run, `1` one-step, `k` k-step ahead.
-
-        A `k`-step prediction of `y[t]` uses measured outputs up to `t - k` (the Kalman
-        predictor with gain `K`), then the model alone; the first `k - 1` samples have no
-        such data and are the free run from `x0`. `x0`: `"estimate"` (least squares on this
-        record, as MATLAB's `compare`; or on its first `init_samples` samples only, the
-        fair match to a NARX model's measured initial lags), `"zero"` or an array (n_x,).
-
-        **Returns:** `yhat` of shape `(times, n_y)` in output units.
-        """
-        horizon_label(horizon)
-        initial_label(x0)
-        u, y = self._uy(data)
-        h = None if horizon is None else int(horizon)
-        check_init_samples(init_samples, data.n_samples)
-        if isinstance(x0, str):
-            if x0 == "estimate":
-                w = data.n_samples if init_samples is None else int(init_samples)
-                x0 = _estimate_x0(self.A, self.B, self.C, self.D, self.K, u[:w], y[:w], h)
-            else:
-                x0 = jnp.zeros(self.n_x, self.A.dtype)
-        x0 = jnp.asarray(x0, self.A.dtype)
-        if x0.shape != (self.n_x,):
-            raise ValueError(f"`x0` must have shape ({self.n_x},); got {x0.shape}")
-        return self.y0 + _predict(self.A, self.B, self.C, self.D, self.K, u, y, x0, h)
-
-    def simulate(self, u: Float[Array, "times n_u"], *, x0=None) -> Array:
-        """Free-run output for input samples `u` (in input units), from `x0` (default 0)."""
-        u = jnp.asarray(u, self.A.dtype)
-        if u.ndim != 2 or u.shape[1] != self.B.shape[1]:
-            raise ValueError(f"`u` must have shape (times, {self.B.shape[1]}); got {u.shape}")
-        x0 = jnp.zeros(self.n_x, self.A.dtype) if x0 is None else jnp.asarray(x0, self.A.dtype)
-        return self.y0 + _free_run(self.A, self.B, self.C, self.D, u - self.u0, x0)
+    def to_ss(self) -> StateSpaceModel:
+        """The model itself (it is the innovation form)."""
+        return self

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 from numpy.lib.stride_tricks import sliding_window_view
@@ -223,9 +225,6 @@ def _output_error_bd(A, C, U, Y, s, feedthrough):
     The simulated output is linear in (vec B, vec D, x0); its regressors come from one
     `lax.scan` per experiment (JAX), then one least-squares solve (NumPy).
     """
-    import jax
-    import jax.numpy as jnp
-
     n, m, l = A.shape[0], U[0].shape[1], C.shape[0]
     Aj, Cj = jnp.asarray(A), jnp.asarray(C)
 

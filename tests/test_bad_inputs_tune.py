@@ -13,6 +13,7 @@ for bit, NaN fitness never becoming the best, the `ok` flag.
 
 import functools
 import os
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 import seajax
+from seajax._tune import checkpoint
 
 LO, HI = -jnp.ones(2), jnp.ones(2)
 K = jr.PRNGKey(0)
@@ -50,8 +52,6 @@ REFINE_RUN = dict(max_steps=6, chunk=3, tol=1e-12, gtol=0.0, patience=5)
 
 @functools.cache
 def _pso_ck_bytes() -> bytes:
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "run.npz")
         seajax.pso_resumable(sphere, LO, HI, checkpoint=p, stop_after=3, **PSO_RUN)
@@ -61,8 +61,6 @@ def _pso_ck_bytes() -> bytes:
 
 @functools.cache
 def _refine_ck_bytes() -> bytes:
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "run.npz")
         seajax.refine_resumable(quad, jnp.zeros(2), checkpoint=p, stop_after=3, **REFINE_RUN)
@@ -250,6 +248,18 @@ CASES = [
     ("velocity_clamp inf", lambda t: _pso(velocity_clamp=(-float("inf"), float("inf"))),
      ValueError, ("`velocity_clamp`", "inf")),
     ("bounds='wrap'", lambda t: _pso(bounds="wrap"), ValueError, ("`bounds`", "wrap")),
+    # --- pso: the options object ---
+    ("unknown option", lambda t: _pso(n_particle=4), TypeError,
+     ("pso() got unexpected keyword", "'n_particle'", "fields of `PSOOptions`")),
+    ("options a dict", lambda t: _pso(options={"w": 0.5}), TypeError,
+     ("`options` must be a `PSOOptions`", "{'w': 0.5}")),
+    ("PSOOptions n_iters=0", lambda t: seajax.PSOOptions(n_iters=0), ValueError,
+     ("`n_iters`", "got 0")),
+    ("PSOOptions w=nan", lambda t: seajax.PSOOptions(w=float("nan")), ValueError, ("`w`", "nan")),
+    ("PSOOptions replaced bad", lambda t: _pso(options=seajax.PSOOptions(), c1=-1.0), ValueError,
+     ("`c1`", "-1.0")),
+    ("w does not broadcast", lambda t: _pso(w=jnp.ones(3)), ValueError,
+     ("`w` must be a scalar or broadcast to (4, 2)", "(3,)")),
     # --- pso: box, key, fitness ---
     ("lower > upper", lambda t: _pso(lower=HI, upper=LO), ValueError, "strictly below `upper`"),
     ("lower == upper", lambda t: _pso(upper=LO), ValueError, "strictly below `upper`"),
@@ -282,6 +292,15 @@ CASES = [
      ValueError, ("`n_steps`", "2.0")),
     ("pso_run w=nan", lambda t: seajax.pso_run(sphere, seajax.pso_init(LO, HI, key=K), 2,
                                                w=float("nan")), ValueError, ("`w`", "nan")),
+    ("pso_run n_particles mismatch", lambda t: seajax.pso_run(
+        sphere, seajax.pso_init(LO, HI, key=K), 2, n_particles=4), ValueError,
+     ("`state` holds 10 particles", "n_particles=4")),
+    ("pso_tell options mismatch", lambda t: seajax.pso_tell(
+        seajax.pso_init(LO, HI, key=K), jnp.ones(10), options=seajax.PSOOptions(n_particles=3)),
+     ValueError, ("`state` holds 10 particles", "n_particles=3")),
+    ("pso_run unknown option", lambda t: seajax.pso_run(sphere, seajax.pso_init(LO, HI, key=K), 2,
+                                                        iters=3), TypeError,
+     ("pso_run()", "'iters'")),
     ("pso_tell w=nan", lambda t: seajax.pso_tell(seajax.pso_init(LO, HI, key=K), jnp.ones(10),
                                                  w=float("nan")), ValueError, ("`w`", "nan")),
     ("pso_tell c2=-1", lambda t: seajax.pso_tell(seajax.pso_init(LO, HI, key=K), jnp.ones(10),
@@ -317,6 +336,11 @@ CASES = [
     ("resumable w=nan", lambda t: seajax.pso_resumable(sphere, LO, HI, key=K, n_iters=4,
                                                        w=float("nan")), ValueError,
      ("`w`", "nan")),
+    ("resumable progress='yes'", lambda t: seajax.pso_resumable(sphere, LO, HI, key=K, n_iters=2,
+                                                                progress="yes"), TypeError,
+     ("`progress`", "'yes'")),
+    ("resumable tol=-1", lambda t: seajax.pso_resumable(sphere, LO, HI, key=K, n_iters=4,
+                                                        tol=-1.0), ValueError, ("`tol`", "-1.0")),
     ("resumable lower > upper", lambda t: seajax.pso_resumable(sphere, HI, LO, key=K, n_iters=4),
      ValueError, "strictly below `upper`"),
     # --- sweeps ---
@@ -412,6 +436,14 @@ CASES = [
     ("run other vectorized", lambda t: seajax.pso_resumable(
         lambda X: jnp.sum(X**2, axis=1), LO, HI, checkpoint=_pso_ck(t), vectorized=True,
         **PSO_RUN), ValueError, ("run.npz", "vectorized: checkpoint False, requested True")),
+    ("run other tol", lambda t: _resume_pso(t, tol=1e-3), ValueError,
+     ("run.npz", "tol: checkpoint None, requested 0.001")),
+    ("run other patience", lambda t: _resume_pso(t, patience=3), ValueError,
+     ("run.npz", "patience: checkpoint 1, requested 3")),
+    ("run other w_schedule", lambda t: _resume_pso(t, w_schedule=lambda i: 0.7), ValueError,
+     ("run.npz", "w_schedule: checkpoint None, requested [0.7, 0.7,")),
+    ("run other init_position", lambda t: _resume_pso(t, init_position=jnp.zeros((4, 2))),
+     ValueError, ("run.npz", "init_position: checkpoint None, requested [[0.0, 0.0],")),
     ("run no record", lambda t: _no_run_record(t), ValueError, ("run.npz", "no record")),
     ("run refine ckpt into pso", lambda t: seajax.pso_resumable(
         sphere, LO, HI, checkpoint=_refine_ck(t), **PSO_RUN), ValueError,
@@ -451,8 +483,6 @@ def test_the_table_is_handled_case_by_case():
     names = [c[0] for c in CASES]
     assert len(names) == len(set(names))
     assert issubclass(seajax.CheckpointError, ValueError)
-    from seajax._tune import checkpoint
-
     assert "CheckpointError" in checkpoint.__all__
 
 

@@ -16,6 +16,7 @@ def quick_run(tmp_path_factory):
     return rc, out
 
 
+@pytest.mark.slow
 def test_reproduce_quick_writes_every_section(quick_run):
     rc, out = quick_run
     assert rc == 0

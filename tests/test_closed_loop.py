@@ -132,6 +132,43 @@ def test_lqi_rejects_step_load_and_feedforward_tracks():
     assert abs(float(res.error[-1])) > 1e-5  # feed-forward leaves a load offset
 
 
+def test_exact_path_steps_a_non_uniform_grid_exactly(lqi):
+    # a grid that thins out: every step is discretised with its own dt (no uniform-step
+    # assumption); the oracle is the same loop on a uniform grid that contains every
+    # sample, its inputs linear between the coarse samples (a step load at a sample time)
+    fine = jnp.linspace(0.0, 0.6, 601)
+    idx = np.r_[0:200, 200:400:4, 400:601:10]
+    sc = Scenario(StepReference(0.02), (StepLoad(-4.0, float(fine[200])),))
+    coarse = closed_loop(P, lqi, sc, fine[idx], method="exact")
+    W = np.asarray(sc.sample(fine[idx], P))
+    tf, tc = np.asarray(fine), np.asarray(fine[idx])
+    Wf = np.stack([np.interp(tf, tc, W[:, j]) for j in range(6)], axis=1)
+    lm = seajax.linear_model(P)
+    Acl, Bw = seajax.closed_loop_matrices(lm.A, lm.B[:, :1], lm.B[:, 1:], lqi)
+    ref = seajax.lsim(Acl, Bw, Wf, fine[1] - fine[0], hold="foh")[idx]
+    scale = np.abs(np.asarray(ref)).max(axis=0)
+    np.testing.assert_allclose(np.asarray(coarse.x) / scale[:4], ref[:, :4] / scale[:4], atol=1e-9)
+
+
+def test_forearm_load_takes_the_mass_of_the_simulated_params(lqi):
+    sc = Scenario(StepReference(0.02), (ForearmLoad(),))
+    heavy = P.replace(forearm_mass=3.5)
+    base = closed_loop(P, lqi, sc, TS)
+    res = closed_loop(heavy, lqi, sc, TS)
+    theta = np.pi / 6 + 2 * np.pi / 3 * np.clip(np.asarray(TS), 0, 1)
+    np.testing.assert_allclose(res.d, 3.5 * 9.81 * np.sin(theta), rtol=1e-13)
+    np.testing.assert_allclose(base.d, 2.1 * 9.81 * np.sin(theta), rtol=1e-13)
+    assert float(jnp.max(jnp.abs(res.y - base.y))) > 1e-6  # the heavier arm moves the loop
+    # an explicit mass wins over the params' (the forearm mass enters only the load)
+    fixed = closed_loop(heavy, lqi, Scenario(StepReference(0.02), (ForearmLoad(mass=2.1),)), TS)
+    np.testing.assert_array_equal(np.asarray(fixed.x), np.asarray(base.x))
+    np.testing.assert_allclose(ForearmLoad(g=9.0).resolve(heavy)(0.5), 3.5 * 9.0, rtol=1e-14)
+    # the stepper and the held (discrete) paths resolve it too
+    dc = seajax.discretize_lqg(P, jnp.eye(5), jnp.array([[1e-6]]), dt=1e-3)
+    held = seajax.discrete_closed_loop(heavy, dc, sc, 50, model="linear", method="exact")
+    np.testing.assert_allclose(held.loop.d, 3.5 * 9.81 * np.sin(theta[:51]), rtol=1e-13)
+
+
 def test_noise_is_keyed():
     n1 = SensorNoise(jnp.ones(4), jr.key(1)).sample(TS)
     n2 = SensorNoise(jnp.ones(4), jr.key(1)).sample(TS)
@@ -158,8 +195,8 @@ def test_closed_loop_argument_errors(lqi):
         closed_loop(P, lqi, sc, TS, model="rigid")
     with pytest.raises(ValueError, match="`method` must be 'auto', 'exact' or 'diffrax'"):
         closed_loop(P, lqi, sc, TS, method="euler")
-    with pytest.raises(ValueError, match="`ts` must be uniformly spaced"):
-        closed_loop(P, lqi, sc, jnp.array([0.0, 0.1, 0.3]), method="exact")
+    with pytest.raises(ValueError, match="`ts` must be a 1-D array of at least 2 times"):
+        closed_loop(P, lqi, sc, jnp.array([0.0]), method="exact")
     with pytest.raises(ValueError, match="`x0` must have shape \\(4,\\)"):
         closed_loop(P, lqi, sc, TS, x0=jnp.zeros(5))
     with pytest.raises(ValueError, match="`tracking` must be"):

@@ -1,6 +1,7 @@
 """Co-design: gradients vs finite differences, constraint satisfaction of the optimum,
 Pareto dominance against brute force, the paper's trials, the stepper check."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -127,6 +128,15 @@ def test_check_on_stepper_agrees_with_linear_prediction(optimum):
     # detent torque and current dynamics are not in the design model: same order of ISE
     assert 0.2 < float(stp.ise) / float(lin.ise) < 5.0
     assert float(stp.peak_force) == pytest.approx(float(lin.peak_force), rel=0.1)
+
+
+def test_forearm_load_follows_the_task_params():
+    heavy = TASK.params.replace(forearm_mass=3.2)
+    moved = eqx.tree_at(lambda t: t.params, TASK, heavy)
+    made = seajax.codesign_task(stroke=0.02, duration=0.6, horizon=0.8, dt=4e-3, forearm_mass=3.2)
+    a, b, c = EVAL(TASK, TASK.z0()), EVAL(moved, TASK.z0()), EVAL(made, TASK.z0())
+    assert float(b.peak_force) > float(a.peak_force)  # the heavier arm loads the springs more
+    assert float(b.cost) == float(c.cost)
 
 
 def test_errors():

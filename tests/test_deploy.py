@@ -2,6 +2,7 @@
 and the C header compiled with gcc against the Python step."""
 
 import json
+import os
 import shutil
 import subprocess
 
@@ -47,6 +48,9 @@ def test_gains_tend_to_the_continuous_design():
 def test_json_round_trip_is_atomic_and_exact(ctrl, exported):
     d, path, loaded = exported
     assert [p.name for p in d.iterdir()] == ["controller.json"]  # no temporary left behind
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # seajax._io: the umask's mode
     data = json.loads(path.read_text())
     assert data["format"] == "seajax.discrete_lqg/1" and data["metadata"] == {"note": "test"}
     for name in ("Ad", "Bd", "C", "M", "K", "k_r", "C_int", "u_max", "dt"):
@@ -123,6 +127,28 @@ def test_c_header_compiles_and_matches_python(ctrl, tmp_path):
     syn = subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fsyntax-only",
                           "-x", "c", str(header)], capture_output=True, text=True)  # fmt: skip
     assert syn.returncode == 0, syn.stderr
+
+
+def test_design_model_is_the_engine_exact_path_and_noise_enters_the_sensors(ctrl):
+    V = 1e-6 * np.random.default_rng(2).normal(size=(N + 1, 2))
+    res = seajax.discrete_closed_loop(P, ctrl, SC_STEP, N, sensor_noise=V)
+    ts = jnp.arange(N + 1) * ctrl.dt
+    eng = seajax.simulate_closed_loop(
+        P, ctrl, SC_STEP, ts, method="exact", include_rotor=True, sensor_noise=V
+    )
+    np.testing.assert_array_equal(np.asarray(res.loop.x), np.asarray(eng.x))
+    np.testing.assert_allclose(res.y, np.asarray(res.loop.x) @ np.asarray(ctrl.C).T + V,
+                               rtol=0, atol=1e-18)  # fmt: skip
+    # the controller's own step, replayed eagerly on the recorded measurements (the loop
+    # runs it compiled inside a scan: equal to rounding)
+    xc, rows = ctrl.init(), []
+    for k in range(N + 1):
+        xc_n, u, v = ctrl.step(xc, res.y[k], res.loop.r[k])
+        rows.append(np.r_[np.asarray(xc), float(u), float(v)])
+        xc = xc_n
+    got = np.column_stack([res.xc, res.loop.u, res.u_command])
+    scale = np.abs(got).max(axis=0)  # gains near 1e8 amplify the rounding: 2e-13 seen
+    np.testing.assert_allclose(np.array(rows) / scale, got / scale, rtol=0, atol=1e-11)
 
 
 def test_errors(ctrl):

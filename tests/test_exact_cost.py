@@ -10,7 +10,10 @@ import scipy.signal as ss
 from _oracles import pso_task_reference
 
 import seajax
-from seajax._control.exact_cost import FENCED_FROM, _bmm, _expm_foh_batched, _sweep_inverse
+from seajax._linalg.batched import bmm as _bmm
+from seajax._linalg.batched import sweep_inverse as _sweep_inverse
+from seajax._linalg.config import FENCED_FROM
+from seajax._linalg.expm import hold_blocks_batched
 
 DT = 1e-3
 
@@ -131,7 +134,7 @@ def test_batched_kernels_against_scipy():
     np.testing.assert_allclose(float(logdet[0]), np.linalg.slogdet(S)[1], rtol=1e-12)
     X = rng.normal(size=(5, 5, 3)) * np.array([0.1, 3.0, 40.0])
     Y = rng.normal(size=(5, 2, 3))
-    E, F1, F2 = _expm_foh_batched(jnp.asarray(X), jnp.asarray(Y), jnp.ones(3))
+    E, F1, F2 = hold_blocks_batched(jnp.asarray(X), jnp.asarray(Y), jnp.ones(3))
     for p in range(3):
         Ad, B0, B1 = seajax.c2d(X[:, :, p], Y[:, :, p], 1.0, method="foh")
         np.testing.assert_allclose(np.asarray(E[:, :, p]), np.asarray(Ad), rtol=1e-9, atol=1e-12)
@@ -185,23 +188,44 @@ def test_batched_product_matches_einsum_under_jit_and_vmap(P):
 
 def test_care_batched_against_scipy_and_flags_failure():
     rng = np.random.default_rng(7)
-    A = rng.normal(size=(4, 4, 6))
-    B = rng.normal(size=(4, 2, 6))
-    Q = np.stack([np.eye(4) * rng.uniform(0.1, 10) for _ in range(6)], axis=-1)
-    R = np.stack([np.eye(2) * rng.uniform(0.1, 10) for _ in range(6)], axis=-1)
-    X, K, st = seajax.care_batched(A, B, Q, R)
+    A = rng.normal(size=(6, 4, 4))
+    B = rng.normal(size=(6, 4, 2))
+    Q = np.stack([np.eye(4) * rng.uniform(0.1, 10) for _ in range(6)])
+    R = np.stack([np.eye(2) * rng.uniform(0.1, 10) for _ in range(6)])
+    sol = seajax.care_batched(A, B, Q, R)  # batch axis first, as every public batched API
+    assert isinstance(sol, seajax.RiccatiSolution) and sol.X.shape == (6, 4, 4)
     for p in range(6):
-        Xr = sl.solve_continuous_are(A[:, :, p], B[:, :, p], Q[:, :, p], R[:, :, p])
-        np.testing.assert_allclose(np.asarray(X[:, :, p]), Xr, rtol=1e-9, atol=1e-9 * abs(Xr).max())
-    assert bool(jnp.all(st["converged"]))
-    X2, _, st_l = seajax.care_batched(A, B, Q, R, linsolve="lapack")
-    np.testing.assert_allclose(np.asarray(X2), np.asarray(X), rtol=1e-9, atol=1e-9)
-    assert bool(jnp.all(st_l["converged"]))
+        Xr = sl.solve_continuous_are(A[p], B[p], Q[p], R[p])
+        np.testing.assert_allclose(np.asarray(sol.X[p]), Xr, rtol=1e-9, atol=1e-9 * abs(Xr).max())
+        assert np.all(np.linalg.eigvals(A[p] - B[p] @ np.asarray(sol.K[p])).real < 0)
+    assert np.asarray(sol.ok).all() and np.asarray(sol.stable).all()
+    lap = seajax.care_batched(A, B, Q, R, linsolve="lapack")
+    gj = seajax.care_batched(A, B, Q, R, linsolve="gauss_jordan")
+    for other in (lap, gj):
+        np.testing.assert_allclose(np.asarray(other.X), np.asarray(sol.X), rtol=1e-9, atol=1e-9)
+        assert np.asarray(other.ok).all()
     # an unstabilisable design (unstable mode, B = 0) in the batch is flagged, others not
-    A2 = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0])], axis=-1)
-    B2 = np.stack([np.zeros((2, 1)), np.ones((2, 1))], axis=-1)
-    _, _, st2 = seajax.care_batched(A2, B2, np.eye(2), np.eye(1))
-    assert np.asarray(st2["converged"]).tolist() == [False, True]
+    A2 = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0])])
+    B2 = np.stack([np.zeros((2, 1)), np.ones((2, 1))])
+    st2 = seajax.care_batched(A2, B2, np.eye(2), np.eye(1))
+    assert np.asarray(st2.ok).tolist() == [False, True]
+
+
+def test_care_batched_flags_mean_what_care_flags_mean():
+    """One result type, one meaning: batched flags equal `vmap(care)`'s on every design."""
+    rng = np.random.default_rng(8)
+    A = np.concatenate([rng.normal(size=(5, 3, 3)), np.diag([1.0, -1.0, -2.0])[None]])
+    B = np.concatenate([rng.normal(size=(5, 3, 1)), np.array([[[0.0], [1.0], [1.0]]])])
+    R = np.stack([np.eye(1)] * 5 + [np.eye(1)])
+    R[2] = -1.0  # R not positive definite: not ok, r_positive False
+    sol = seajax.care_batched(A, B, np.eye(3), R, refine_tol=None)
+    ref = jax.vmap(lambda a, b, r: seajax.care(a, b, np.eye(3), r, throw=False))(A, B, R)
+    for flag in ("ok", "r_positive"):
+        assert np.asarray(getattr(sol, flag)).tolist() == np.asarray(getattr(ref, flag)).tolist()
+    assert np.asarray(sol.ok).tolist() == [True, True, False, True, True, False]
+    assert sol.iterations.shape == (6,) and int(sol.iterations[0]) > 0
+    with pytest.raises(ValueError, match="batch sizes of the arguments differ"):
+        seajax.care_batched(A, B[:3], np.eye(3), np.eye(1))
 
 
 def test_exact_cost_is_differentiable():
@@ -243,7 +267,7 @@ def test_errors():
         seajax.ramp_signal(jnp.ones(2), jnp.ones(3))
     with pytest.raises(ValueError, match="`hold` must be 'foh' or 'zoh' in the batched path"):
         seajax.exact_cost_batched(A, B, Bw, K, sig, hold="exact", **kw)
-    with pytest.raises(ValueError, match="`linsolve` must be 'sweep', 'lapack' or 'auto'"):
+    with pytest.raises(ValueError, match="`linsolve` must be one of .* got 'qr'"):
         seajax.care_batched(A, B, np.eye(4), np.eye(1), linsolve="qr")
     with pytest.raises(ValueError, match="`n_terms` must be a non-negative int"):
         seajax.stein_sum(np.eye(2), np.eye(2), -1)

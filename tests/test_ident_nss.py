@@ -44,6 +44,7 @@ def fitted():
     return tr, va, fit
 
 
+@pytest.mark.slow
 def test_recovers_known_two_tank_ode(fitted):
     """A record of the true ODE that training never saw: free-run fit above 99 %."""
     _, _, fit = fitted

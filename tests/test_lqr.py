@@ -75,6 +75,47 @@ def test_lqr_is_jittable_and_eigs_are_lazy():
     np.testing.assert_allclose(_eig_sorted(res.E), _eig_sorted(Ec), rtol=1e-8)
 
 
+def test_results_index_like_python_controls_tuple():
+    """`control.lqr` returns the tuple `(K, S, E)`; `res[0]` etc. must work as on it."""
+    A, B = _sys(1, 3, 2)
+    Kc, Sc, Ec = control.lqr(A, B, np.eye(3), np.eye(2))
+    lm = seajax.linear_model(seajax.SEAParams())
+    Q = np.stack([np.eye(4), 3 * np.eye(4)])
+    results = [
+        lqr(A, B, np.eye(3), np.eye(2)),
+        dlqr(0.5 * A, B, np.eye(3), np.eye(2)),
+        seajax.lqr_batched(lm.A, lm.B_control, Q, np.array([[1e-6]])),
+    ]
+    for res in results:
+        K, S, E = res
+        assert len(res) == 3
+        np.testing.assert_array_equal(res[0], K)
+        np.testing.assert_array_equal(res[1], S)
+        np.testing.assert_array_equal(res[-1], E)
+        np.testing.assert_array_equal(res[2], res[-1])
+        assert len(res[:2]) == 2 and len(res[::2]) == 2 and len(res[1:]) == 2
+        np.testing.assert_array_equal(res[:2][1], S)
+        np.testing.assert_array_equal(res[1:][1], E)
+        assert [np.shape(x) for x in res] == [np.shape(x) for x in (K, S, E)]
+        with pytest.raises(IndexError, match="index out of range: it indexes as \\(K, S, E\\)"):
+            res[3]
+    assert _rel(results[0][0], Kc) < REL and _rel(results[0][1], Sc) < REL
+    np.testing.assert_allclose(_eig_sorted(results[0][2]), _eig_sorted(Ec), rtol=1e-8)
+    assert results[2][0].shape == (2, 1, 4) and results[2][-1].shape == (2, 4)
+
+
+def test_lqr_result_and_lqr_batch_ok_mean_the_same():
+    """`LQRResult.ok` and `LQRBatch.ok` are both `RiccatiSolution.ok` of their solution."""
+    A = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0]), np.diag([0.5, -1.0])])
+    B = np.stack([np.array([[0.0], [1.0]]), np.ones((2, 1)), np.ones((2, 1))])
+    batch = seajax.lqr_batched(A, B, np.eye(2), np.eye(1))
+    single = [lqr(a, b, np.eye(2), np.eye(1), throw=False) for a, b in zip(A, B, strict=True)]
+    assert np.asarray(batch.ok).tolist() == [bool(r.ok) for r in single] == [False, True, True]
+    assert np.asarray(batch.stable).tolist()[1:] == [True, True]
+    for r in single + [batch]:
+        np.testing.assert_array_equal(r.ok, r.solution.ok)
+
+
 def test_lqr_shape_errors():
     A, B = _sys(1, 3, 1)
     with pytest.raises(ValueError, match="`Q` must have shape \\(4, 4\\) \\(augmented"):

@@ -12,7 +12,7 @@ import pytest
 import scipy.linalg as sl
 
 import seajax
-from seajax._control.exact_cost import lu_inverse, pivots_to_permutation
+from seajax._linalg.solve import lu_inverse, pivots_to_permutation
 
 P_SEA = seajax.SEAParams()
 _LM = seajax.linear_model(P_SEA)
@@ -146,7 +146,7 @@ def test_auto_linsolve_recovers_designs_the_unpivoted_sweep_fails():
     for i in np.flatnonzero(failed)[:4]:
         X = sl.solve_continuous_are(Aa, Ba, Q[i], R[i])
         assert _rel(auto.S[i], X) < 1e-6  # ill-conditioned: SciPy agrees to its own accuracy
-    with pytest.raises(ValueError, match="`linsolve` must be 'auto', 'sweep' or 'lapack'"):
+    with pytest.raises(ValueError, match="`linsolve` must be one of .* got 'qr'"):
         seajax.lqr_batched(A4, B4, Q, R, linsolve="qr", **kw)
 
 

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sl
+import scipy.signal as ss
 
 import seajax
 from seajax._design.observer import DEFAULT_PROCESS_NOISE, DEFAULT_SENSOR_NOISE
@@ -94,6 +95,45 @@ def test_error_converges_as_predicted(lqg):
     assert np.max(np.abs(np.asarray(exact.loop.x - sf.x))) <= 1e-9 * 0.01
 
 
+def test_lqg_exact_path_matches_scipy_and_diffrax(lqg):
+    # oracle: SciPy's FOH `lsim` of the loop formed by hand (separation form), with a
+    # load step, sensor noise and an initial estimation error
+    ts = np.linspace(0.0, 0.3, 301)
+    sc = seajax.Scenario(
+        reference=seajax.StepReference(amplitude=0.01, t_step=0.02),
+        disturbances=(seajax.StepLoad(magnitude=5.0, t_step=0.1),),
+    )
+    V = 1e-6 * np.random.default_rng(0).normal(size=(301, 2))
+    xh0 = np.array([1e-3, 0.01, -5e-4, 0.0])
+    res = seajax.lqg_closed_loop(P, lqg, sc, jnp.asarray(ts), xhat0=xh0, sensor_noise=V)
+    A, Bu, Bd = (np.asarray(m) for m in (LM.A, LM.B_control, LM.B_disturbance))
+    K, L, Cs = np.asarray(lqg.K), np.asarray(lqg.L), np.asarray(lqg.C)
+    Kx, Ki, Ci = K[:, :4], K[:, 4:], np.array([[0.0, 0, 1, 0]])
+    Acl = np.block([[A, -Bu @ Ki, -Bu @ Kx], [np.zeros((1, 5)), Ci],
+                    [L @ Cs, -Bu @ Ki, A - Bu @ Kx - L @ Cs]])  # fmt: skip
+    Bw = np.block([[np.zeros((4, 1)), Bd, np.zeros((4, 2))], [-np.ones((1, 1)), np.zeros((1, 3))],
+                   [np.zeros((4, 2)), L]])  # fmt: skip
+    W = np.column_stack([np.asarray(res.loop.r), np.asarray(res.loop.d), V])
+    _, _, S = ss.lsim((Acl, Bw, np.eye(9), np.zeros((9, 4))), W, ts, X0=np.r_[0, 0, 0, 0, 0, xh0])
+    scale = np.abs(S).max(axis=0)
+    got = np.column_stack([res.loop.x, res.loop.xi, res.xhat])
+    np.testing.assert_allclose(got / scale, S / scale, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.y, S[:, :4] @ Cs.T + V, rtol=0, atol=1e-15)
+    # the diffrax path of the same loop, and a non-uniform grid on the exact path (every
+    # step discretised with its own dt)
+    dx = seajax.lqg_closed_loop(P, lqg, sc, jnp.asarray(ts), method="diffrax", xhat0=xh0,
+                                sensor_noise=V, rtol=1e-11, atol=1e-14)  # fmt: skip
+    got_dx = np.column_stack([dx.loop.x, dx.loop.xi, dx.xhat])
+    np.testing.assert_allclose(got_dx / scale, S / scale, rtol=0, atol=1e-7)
+    idx = np.r_[0:100, 100:301:5]
+    tn = jnp.asarray(ts[idx])
+    nu = seajax.lqg_closed_loop(P, lqg, sc, tn, xhat0=xh0, sensor_noise=V[idx])
+    nu_dx = seajax.lqg_closed_loop(P, lqg, sc, tn, method="diffrax", xhat0=xh0,
+                                   sensor_noise=V[idx], rtol=1e-11, atol=1e-14)  # fmt: skip
+    s2 = np.abs(np.asarray(nu.loop.x)).max(axis=0)
+    np.testing.assert_allclose(nu.loop.x / s2, nu_dx.loop.x / s2, rtol=0, atol=1e-7)
+
+
 def test_lqg_on_stepper_plant(lqg):
     ts = jnp.linspace(0.0, 0.6, 301)
     sc = seajax.Scenario(
@@ -122,6 +162,13 @@ def test_errors(lqg):
         seajax.lqg_closed_loop(P, lqg, seajax.Scenario(), jnp.linspace(0, 1, 5), model="rigid")
     with pytest.raises(RuntimeError, match="lqe: estimator design failed"):
         seajax.lqe(LM.A, LM.B, jnp.zeros((1, 4)), QN, np.eye(1))
+    ts = jnp.linspace(0, 1, 5)
+    with pytest.raises(ValueError, match=r"`xhat0` must have shape \(4,\)"):
+        seajax.lqg_closed_loop(P, lqg, seajax.Scenario(), ts, xhat0=jnp.zeros(3))
+    with pytest.raises(ValueError, match=r"`sensor_noise` must have shape \(5, 2\)"):
+        seajax.lqg_closed_loop(P, lqg, seajax.Scenario(), ts, sensor_noise=jnp.zeros((5, 4)))
+    with pytest.raises(ValueError, match="`method='exact'` needs model='linear'"):
+        seajax.lqg_closed_loop(P, lqg, seajax.Scenario(), ts, method="exact", force_limit=5.0)
 
 
 def test_balanced_discretisation_of_badly_scaled_loops():

@@ -15,7 +15,7 @@ from pyswarms.backend.handlers import BoundaryHandler
 from pyswarms.single import GlobalBestPSO
 
 import seajax
-from seajax._tune.pso import _apply_bounds
+from seajax._tune.swarm import _apply_bounds
 
 
 def sphere(x):
@@ -147,29 +147,11 @@ def test_checkpoint_resume_is_bit_for_bit(tmp_path):
     full = seajax.pso(rastrigin, lo, hi, key=key, n_iters=90)
     path = tmp_path / "run.npz"
     seen = []
-    part = seajax.pso_resumable(
-        rastrigin,
-        lo,
-        hi,
-        key=key,
-        n_iters=90,
-        chunk=25,
-        checkpoint=path,
-        stop_after=50,
-        progress=lambda d, b: seen.append(d),
-    )
+    run = dict(key=key, n_iters=90, chunk=25, checkpoint=path, progress=lambda d, b: seen.append(d))
+    part = seajax.pso_resumable(rastrigin, lo, hi, stop_after=50, **run)
     assert int(part.n_iterations) == 50 and seen == [25, 50] and path.exists()
-    assert not any(p.name.startswith(".tmp-") for p in tmp_path.iterdir())  # atomic write
-    done = seajax.pso_resumable(
-        rastrigin,
-        lo,
-        hi,
-        key=key,
-        n_iters=90,
-        chunk=25,
-        checkpoint=path,
-        progress=lambda d, b: seen.append(d),
-    )
+    assert [p.name for p in tmp_path.iterdir()] == ["run.npz"]  # atomic write: no temporary left
+    done = seajax.pso_resumable(rastrigin, lo, hi, **run)
     assert seen == [25, 50, 75, 90]
     assert bool(jnp.all(done.history == full.history))
     assert bool(jnp.all(done.state.position == full.state.position))
@@ -190,6 +172,7 @@ def test_sweep_matches_single_runs_and_large_batches():
     np.testing.assert_allclose(np.asarray(got), np.asarray(jax.vmap(rastrigin)(X)), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_sharded_over_two_host_devices_in_subprocess():
     code = textwrap.dedent("""
         import seajax, jax

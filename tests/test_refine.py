@@ -47,10 +47,11 @@ def task():
     return seajax.pso_lqr_task()
 
 
+@pytest.mark.slow
 def test_task_gradient_matches_finite_differences(task):
     tl = task.with_parametrisation("log_diag")
     x = seajax.bryson_log_weights(task)
-    g = np.asarray(eqx.filter_jit(jax.grad(tl.fitness))(x))
+    g = np.asarray(eqx.filter_jit(lambda x: jax.grad(tl.fitness)(x))(x))
     f = eqx.filter_jit(tl.fitness)
     for i in (0, 2, 5):
         e = np.zeros(6)
@@ -123,6 +124,7 @@ def test_refine_resumable_interrupted_and_resumed_equals_one_run(opt, tmp_path):
         seajax.refine_resumable(quad, jnp.zeros(2), chunk=0)
 
 
+@pytest.mark.slow
 def test_refine_lqr_with_checkpoint_equals_plain(task, tmp_path):
     p0 = jnp.array([3.0, 10.0])
     kw = dict(max_steps=6, tol=0.0)
@@ -131,3 +133,25 @@ def test_refine_lqr_with_checkpoint_equals_plain(task, tmp_path):
     p_part, r_part = seajax.refine_lqr(task, p0, checkpoint=ck, chunk=2, **kw)
     np.testing.assert_array_equal(np.asarray(p_part), np.asarray(p))
     np.testing.assert_array_equal(np.asarray(r_part.history), np.asarray(r.history))
+
+
+def test_refine_takes_the_checkpoint_options_itself(tmp_path):
+    """`refine_resumable` is `refine`: chunked whenever a checkpoint, progress or
+    `stop_after` is given, with the one loop's result bit for bit."""
+    assert seajax.refine_resumable is seajax.refine
+    kw = dict(max_steps=30, tol=1e-14, patience=20)
+    whole = seajax.refine(quad, jnp.zeros(2), **kw)
+    seen = []
+    part = seajax.refine(quad, jnp.zeros(2), chunk=4, stop_after=10,
+                         progress=lambda d, b: seen.append(d), **kw)  # fmt: skip
+    assert int(part.n_steps) == 10 and seen == [4, 8, 10]
+    ck = tmp_path / "r.npz"
+    seajax.refine(quad, jnp.zeros(2), chunk=7, checkpoint=ck, stop_after=10, **kw)
+    assert [p.name for p in tmp_path.iterdir()] == ["r.npz"]  # atomic write: no temporary left
+    done = seajax.refine(quad, jnp.zeros(2), chunk=7, checkpoint=ck, **kw)
+    for name in ("x", "cost", "history", "n_steps", "n_evaluations", "converged", "failed"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(done, name)), np.asarray(getattr(whole, name)), err_msg=name
+        )
+    with pytest.raises(TypeError, match="`progress` must be True, False or a callable"):
+        seajax.refine(quad, jnp.zeros(2), progress="yes")

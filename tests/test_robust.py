@@ -7,6 +7,8 @@ import pytest
 
 from seajax._tune.robust import patient_tasks, population_cost, sample_patients, tune_robust
 
+pytestmark = pytest.mark.slow  # the full suite runs these; the fast tier skips them
+
 
 def test_patients_and_population_cost():
     pts = sample_patients(jr.PRNGKey(0), 5, body_mass=(40.0, 120.0))

@@ -147,6 +147,18 @@ def test_saturation_on_the_stepper_is_a_force_violation():
     assert "force" in rep.violations
 
 
+def test_is_hurwitz_matches_eigenvalues():
+    from seajax._control.structure import is_hurwitz
+
+    rng = np.random.default_rng(0)
+    for n in (1, 3, 5, 9):
+        for shift in (-3.0, -0.5, 0.5):
+            A = rng.normal(size=(n, n)) + shift * np.eye(n)
+            truth = bool(np.max(np.linalg.eigvals(A).real) < 0)
+            assert bool(is_hurwitz(jnp.asarray(A))) == truth
+    assert not bool(jax.jit(is_hurwitz)(jnp.diag(jnp.array([-1.0, 0.0]))))  # a mode at 0
+
+
 def test_phase_voltage_zero_has_finite_gradient():
     g = jax.grad(lambda f: phase_voltage(P, f, 0.0))(0.0)
     assert np.isfinite(float(g))

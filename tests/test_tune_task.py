@@ -87,6 +87,22 @@ def test_large_log_diag_swarm_has_no_spurious_failures(task, general):
     np.testing.assert_allclose(auto[idx][fin], ref[fin], rtol=1e-6)
 
 
+def test_small_log_diag_swarm_scores_like_the_general_path(task, fast, general):
+    """A swarm below 64 particles, with designs the unpivoted sweep fails: `fitness_batch`
+    and `fitness` give `+inf` for the same designs and agree on the others (once, the
+    small swarm skipped the repair and scored a design `+inf` that `fitness` solved)."""
+    tl = task.with_parametrisation("log_diag")
+    L = jr.uniform(jr.PRNGKey(1002), (20, 6), minval=-2.0, maxval=6.0)
+    sweep = np.asarray(fast(dataclasses.replace(tl, linsolve="sweep"), L))
+    assert (~np.isfinite(sweep)).sum() >= 2  # the sweep alone fails some of them
+    got = np.asarray(fast(tl, L))
+    idx = np.resize(np.arange(20), (4, 6))  # `general` is compiled for 6 particles
+    ref = np.concatenate([np.asarray(general(tl, L[jnp.asarray(i)])) for i in idx])[:20]
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
+    assert np.isfinite(ref).all()
+    np.testing.assert_allclose(got, ref, rtol=1e-5)
+
+
 def test_diffrax_closed_loop_agrees_with_exact_cost(task):
     K = task.gain(jnp.array([3.0, 10.0])).K
     exact = float(task.cost(K))

@@ -1,17 +1,17 @@
-r"""Many LQR designs at once: `lqr_batched`, the batched sign-function CARE laid out for the CPU.
+r"""Many LQR designs at once: `lqr_batched`, the batched CARE in chunks and over devices.
 
 `jax.vmap(seajax.lqr)` works (and differentiates), but at the sizes of LQR tuning (5-10
 states, thousands of designs) its time goes into the count and layout of small XLA
-operations. `lqr_batched` solves the same CARE for a whole batch with
-`seajax.care_batched` (particle axis last, plain `jnp`, no LAPACK), in chunks of
-`batch_size` designs (`lax.map`, so memory is bounded and the working set stays in
-cache), split across devices with `jax.shard_map` when several are present (on one
-machine: `XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts; one XLA
-CPU device keeps only about 1.5 cores busy).
+operations. `lqr_batched` solves the same CARE for a whole batch with the batched
+strategy of the Riccati family, `seajax.care_batched`, in chunks of `batch_size` designs
+(`lax.map`, so memory is bounded and the working set stays in cache), split across
+devices with `jax.shard_map` when several are present (on one machine:
+`XLA_FLAGS=--xla_force_host_platform_device_count=N` before JAX starts; one XLA CPU
+device keeps only about 1.5 cores busy).
 
 It is the forward solve only (no implicit gradients: use `seajax.lqr` under `vmap` to
-differentiate), and it flags every design (`converged`, `residual`) instead of raising
-inside the batch.
+differentiate), and it flags every design (`ok`, `converged`, `stable`, `residual`)
+instead of raising inside the batch.
 """
 
 from __future__ import annotations
@@ -21,46 +21,35 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
-from jaxtyping import Array, Bool, Complex, Float, Int
+from jaxtyping import Array, Float
 
+from .._linalg.solve import check_linsolve
 from .._precision import warn_if_float32
-from .exact_cost import care_batched
-from .lqr import augment_integral
+from .lqr import LQRDesign, augment_integral
+from .riccati import RESIDUAL_TOL, RiccatiSolution, care_batched
 
 __all__ = ["LQRBatch", "lqr_batched"]
 
 
-class LQRBatch(eqx.Module):
+class LQRBatch(LQRDesign):
     r"""Result of `lqr_batched`: a batch of `P` designs, batch axis first.
 
     **Fields:** `K` `(P, n_u, n_s)` gains (`u = -K s`), `S` `(P, n_s, n_s)` CARE
-    solutions, `converged` `(P,)` (sign iteration converged, relative CARE residual below
-    `residual_tol`, all finite), `residual` `(P,)` relative CARE residual
-    $\|A^\top S + S A - S B R^{-1} B^\top S + Q\|_F / (\|Q\|_F + 2\|SA\|_F + \|SGS\|_F)$,
-    `iterations` `(n_chunks,)` sign iterations per chunk.
+    solutions, `A_cl` `(P, n_s, n_s)` closed loops, `solution` (the `RiccatiSolution` of
+    `care_batched`, a leading `P` on every field).
 
-    Unpacks as `K, S, E` like python-control (`E` the closed-loop eigenvalues `(P, n_s)`,
-    computed on access with NumPy: eager only).
+    **Properties** (`LQRDesign`, as `LQRResult`): `ok` `(P,)` (converged, stable, `R`
+    positive definite, all finite: the same flag as `LQRResult.ok`), `converged`,
+    `stable`, `residual` `(P,)` (relative CARE residual
+    $\|A^\top S + S A - S B R^{-1} B^\top S + Q\|_F / (\|Q\|_F + 2\|SA\|_F + \|SGS\|_F)$),
+    `iterations` `(P,)`, `E` `(P, n_s)` closed-loop eigenvalues (on access, eager).
+    Unpacks and indexes as `(K, S, E)` like python-control.
     """
 
     K: Float[Array, "P n_u n_s"]
     S: Float[Array, "P n_s n_s"]
     A_cl: Float[Array, "P n_s n_s"]
-    converged: Bool[Array, " P"]
-    residual: Float[Array, " P"]
-    iterations: Int[Array, " chunks"]
-
-    @property
-    def ok(self) -> Bool[Array, " P"]:
-        return self.converged
-
-    @property
-    def E(self) -> Complex[Array, "P n_s"]:
-        """Closed-loop eigenvalues of every design (NumPy, eager)."""
-        return np.linalg.eigvals(np.asarray(self.A_cl))
-
-    def __iter__(self):
-        return iter((self.K, self.S, self.E))
+    solution: RiccatiSolution
 
 
 def _batch_size_of(x, name, ndim):
@@ -82,7 +71,7 @@ def lqr_batched(
     batch_size: int | None = 512,
     mesh: Mesh | None = None,
     max_iter: int = 40,
-    residual_tol: float = 1e-6,
+    residual_tol: float = RESIDUAL_TOL,
     linsolve: str = "auto",
     refine_tol: float | None = 1e-10,
 ) -> LQRBatch:
@@ -100,17 +89,15 @@ def lqr_batched(
     several). Results do not depend on the chunking or sharding (each design's sign
     iteration is frozen once it converges).
 
-    Same CARE as `seajax.care` (SciPy's form), solved by `seajax.care_batched` without
-    Newton polishing: `S` agrees with SciPy to about 1e-11 relative over the PSO box of
-    the benchmark task (tested); `residual` is reported per design. `linsolve` is
-    `care_batched`'s: `"auto"` (default) runs the unpivoted sweep and re-solves the
-    designs it failed (badly scaled weights) with `seajax.care` (pivoted LU, a Newton
-    step), `"sweep"` or `"lapack"` force one. With `"auto"`, converged designs whose
-    relative residual is above `refine_tol` (default 1e-10; `None`: off) are re-solved the
-    same way, so every returned design meets it unless `seajax.care` cannot do better.
-    Call it under `jax.jit` for repeated use.
+    Same CARE as `seajax.care` (SciPy's form), solved by `seajax.care_batched` (its
+    `max_iter`, `residual_tol`, `linsolve` and `refine_tol`): `S` agrees with SciPy to
+    about 1e-11 relative over the PSO box of the benchmark task (tested). With
+    `linsolve="auto"` (default) the unpivoted sweep, then the designs that are not `ok`,
+    and the `ok` ones whose residual is above `refine_tol` (default 1e-10; `None`: off),
+    re-solved by `seajax.care`, so every returned design meets it unless `seajax.care`
+    cannot do better. Call it under `jax.jit` for repeated use.
 
-    **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`).
+    **Returns:** an `LQRBatch` (`K, S, E = lqr_batched(...)`, or `lqr_batched(...)[0]`).
     """
     warn_if_float32("lqr_batched")
     A = jnp.asarray(A)
@@ -165,40 +152,33 @@ def lqr_batched(
     total = -(-n_batch // per) * per
     if total != n_batch:  # pad with copies of the last design, dropped at the end
         args = [jnp.concatenate([x, jnp.repeat(x[-1:], total - n_batch, axis=0)]) for x in args]
-    if linsolve not in ("auto", "sweep", "lapack"):
-        raise ValueError(f"`linsolve` must be 'auto', 'sweep' or 'lapack'; got {linsolve!r}")
-    out = _solve(
+    linsolve = check_linsolve(linsolve)
+    sol = _solve(
         *args, chunk=chunk, mesh=mesh, max_iter=max_iter, residual_tol=residual_tol,
         linsolve=linsolve, refine_tol=refine_tol,
     )  # fmt: skip
-    X, K, ok, res = (o[:n_batch] for o in out[:4])  # drop the padding
-    its = out[4]
-    A_cl = args[0][:n_batch] - jnp.einsum("pij,pjk->pik", args[1][:n_batch], K)
-    return LQRBatch(K=K, S=X, A_cl=A_cl, converged=ok, residual=res, iterations=its)
+    sol = jax.tree.map(lambda x: x[:n_batch], sol)  # drop the padding
+    A_cl = args[0][:n_batch] - jnp.einsum("pij,pjk->pik", args[1][:n_batch], sol.K)
+    return LQRBatch(K=sol.K, S=sol.X, A_cl=A_cl, solution=sol)
 
 
 @eqx.filter_jit
 def _solve(A, B, Q, R, *, chunk, mesh, max_iter, residual_tol, linsolve, refine_tol):
     def local(A, B, Q, R):
         def one(args):
-            a, b, q, r = (jnp.moveaxis(x, 0, -1) for x in args)
-            kw = dict(max_iter=max_iter, residual_tol=residual_tol, refine_tol=refine_tol)
-            X, K, st = care_batched(a, b, q, r, linsolve=linsolve, **kw)
-            return (
-                jnp.moveaxis(X, -1, 0), jnp.moveaxis(K, -1, 0), st["converged"], st["residual"],
-                st["iterations"],
+            return care_batched(
+                *args, max_iter=max_iter, residual_tol=residual_tol, linsolve=linsolve,
+                refine_tol=refine_tol,
             )  # fmt: skip
 
         c = A.shape[0] // chunk
         shaped = [x.reshape((c, chunk) + x.shape[1:]) for x in (A, B, Q, R)]
-        X, K, ok, res, its = jax.lax.map(one, shaped)
-        flat = [y.reshape((c * chunk,) + y.shape[2:]) for y in (X, K, ok, res)]
-        return (*flat, its)
+        sol = jax.lax.map(one, shaped)
+        return jax.tree.map(lambda y: y.reshape((c * chunk,) + y.shape[2:]), sol)
 
     if mesh is None or mesh.size == 1:
         return local(A, B, Q, R)
-    name = mesh.axis_names[0]
-    spec = PartitionSpec(name)
-    return jax.shard_map(
-        local, mesh=mesh, in_specs=(spec,) * 4, out_specs=(spec,) * 5, check_vma=False
-    )(A, B, Q, R)
+    spec = PartitionSpec(mesh.axis_names[0])
+    return jax.shard_map(local, mesh=mesh, in_specs=(spec,) * 4, out_specs=spec, check_vma=False)(
+        A, B, Q, R
+    )

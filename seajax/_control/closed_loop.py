@@ -1,260 +1,81 @@
-r"""The SEA under state feedback: LQR/LQI design, scenarios, and the closed-loop simulation.
+r"""The closed-loop engine: any controller on the linear or the stepper plant, in a scenario.
 
-Control law (state `s = [x; xi]`, plant state `x = [x1, v1, x2, v2]`, m and m/s):
+`simulate_closed_loop(params, controller, scenario, ts, ...)` runs a controller (the
+interface of `seajax._control.controller`: `StateFeedback`, `LQGController`,
+`DiscreteController`, or your own) against
 
-$$u = \mathrm{sat}_{F_{max}}\big(-K\,[x + n;\ \xi] + k_r\, r\big),\qquad
-  \dot\xi = C_i x - r$$
-
-`u` is the motor force `F_m` (N), the only control; the forearm load `F_load` (N) is a
-disturbance (paper_notes.md item 3). `n` is sensor noise on the measured state, `r` the
-reference for the end-effector position `x2` (m). Two tracking designs (paper_notes.md item 16):
-integral action (LQI: `C_i = [0, 0, 1, 0]`, `k_r = 0`) and reference feed-forward
-(`n_i = 0`, $k_r = N_u + K N_x$, see `reference_feedforward`).
-
-Two plants, one interface (`closed_loop`):
-
-- `model="linear"` (Eqs. 12-20): `method="exact"` is the exact first-order-hold
-  recurrence of the linear closed loop (inputs `r`, `F_load`, `n` sampled on `ts` and
-  linearly interpolated, as `control.forced_response`); `method="diffrax"` integrates the
-  same loop through seajax's one diffrax adapter (`seajax._plant.simulate.integrate`)
-  and also handles saturation. The two agree when the force limit is inactive.
+- `model="linear"`: Eqs. 12-20 (`linear_model(params, include_rotor=...)`), or
 - `model="stepper"`: the nonlinear stepper + lead screw plant in commutated torque mode
-  (`stepper_field(..., drive="torque")`), the controller acting on the mechanical state
-  `[rho theta, rho omega, x2, v2]`, force limited at the drive's stall force by default.
+  (`stepper_field(..., drive="torque")`), the controller reading the mechanical state
+  `[rho theta, rho omega, x2, v2]`,
 
-All functions are pure: `jax.jit`, `jax.vmap` and `jax.grad` pass through the gains,
-the LQR weights (via `sea_lqr`), the parameters and the scenario.
+under a `Scenario` (reference `r`, loads summed into `F_load`, sensor noise `v`) with an
+optional force limit $u = \mathrm{sat}_{F_{max}}(u_{cmd})$. Continuous controllers:
+
+- `method="exact"` (linear plant, linear controller, no saturation): the exact
+  first-order-hold recurrence of the loop $\dot s = A_{cl}s + B_w w$ of
+  `ControllerMatrices.close`, `w = [r, F_load, v]` sampled on `ts` and linearly
+  interpolated (as `control.forced_response`), by `seajax.lsim`; a non-uniform concrete
+  `ts` is discretised step by step (exact too), a traced one must be uniform (checked at
+  run time);
+- `method="diffrax"`: the same loop, with saturation and any plant, through seajax's one
+  diffrax adapter (`seajax._plant.simulate.integrate`). The two agree when the limit is
+  inactive.
+
+A discrete controller steps at the samples `ts` (spaced by its `dt`) and its force is
+held over each sample while the plant moves: `"diffrax"` on the continuous plant with the
+continuous load, or `"exact"` (linear plant) as the ZOH recurrence at the step
+`dt / substeps` with the load held over each sub-step (`substeps=1`: the controller's
+own discrete design model).
+
+Saturation (`_saturate`), the load (`Scenario.load`), the sensor noise (`_noise`), the
+plant fields (`_Plant`) and the interaction force (`_result`) are each written once.
+`closed_loop` is the state-feedback entry point. All paths are pure: `jax.jit`,
+`jax.vmap` and `jax.grad` pass through the gains, the parameters and the scenario.
 """
 
 from __future__ import annotations
 
-import math
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.random as jr
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
+from jaxtyping import Array, Float
 
 from .._params import SEAParams
-from .._plant.discretize import lsim
+from .._plant.discretize import c2d, lsim
 from .._plant.linear import linear_model
 from .._plant.signals import SampledInput
-from .lqr import LQRResult, augment_integral, lqr, reference_feedforward
+from .controller import TRACKED_OUTPUT as TRACKED_OUTPUT
+from .controller import (
+    AbstractContinuousController,
+    AbstractController,
+    AbstractDiscreteController,
+    StateFeedback,
+)
+from .controller import closed_loop_matrices as closed_loop_matrices
+from .controller import sea_lqr as sea_lqr
+from .scenario import ForearmLoad as ForearmLoad
+from .scenario import Scenario
+from .scenario import SensorNoise as SensorNoise
+from .scenario import StepLoad as StepLoad
+from .scenario import StepReference as StepReference
+from .scenario import StrokeReference as StrokeReference
 
-__all__ = [
-    "StateFeedback",
-    "sea_lqr",
-    "StepReference",
-    "StrokeReference",
-    "ForearmLoad",
-    "StepLoad",
-    "SensorNoise",
-    "Scenario",
-    "ClosedLoopResult",
-    "closed_loop",
-    "closed_loop_matrices",
-    "TRACKED_OUTPUT",
-]
+# the `X as X` imports: defined in `controller.py` and `scenario.py`, and importable from
+# here as before the split (`seajax._tune.task` imports them from here)
+__all__ = ["ClosedLoopResult", "simulate_closed_loop", "closed_loop"]
 
-TRACKED_OUTPUT = jnp.array([[0.0, 0.0, 1.0, 0.0]])  # y = x2, end-effector position (m)
-_DEG = math.pi / 180
+MODELS = ("linear", "stepper")
+_MAX_STEPS = 200_000  # diffrax's step budget, as `seajax.simulate`
 
 
 def _f(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
-# --------------------------------------------------------------------------------------
-# controller
-# --------------------------------------------------------------------------------------
-
-
-class StateFeedback(eqx.Module):
-    r"""State feedback with optional integral action and reference gain.
-
-    $u = -K [x; \xi] + k_r r$, $\dot\xi = C_i x - r$ (before saturation).
-
-    **Fields:** `K` `(1, n_x + n_i)` (N/m, N s/m, N/(m s)), `k_r` `(1,)` (N/m),
-    `C_int` `(n_i, n_x)` (`n_i = 0` for no integrator), `design` (the `LQRResult`
-    behind `K`, or `None`).
-    """
-
-    K: Float[Array, "n_u n_s"]
-    k_r: Float[Array, " n_u"]
-    C_int: Float[Array, "n_i n_x"]
-    design: LQRResult | None = None
-
-    @property
-    def n_i(self) -> int:
-        return self.C_int.shape[0]
-
-    def __call__(self, x, xi, r):
-        s = jnp.concatenate([x, xi])
-        return -self.K @ s + self.k_r * r
-
-
-def sea_lqr(
-    params: SEAParams,
-    Q: Float[Array, "n_s n_s"],
-    R: Float[Array, "1 1"],
-    *,
-    tracking: str = "integral",
-    include_rotor: bool = False,
-    newton_steps: int = 1,
-    throw: bool = True,
-) -> StateFeedback:
-    r"""Design the SEA's LQR for end-effector position tracking (Eqs. 27-28).
-
-    The design model is `linear_model(params, include_rotor=...)` with the control
-    column `F_m` only (paper_notes.md item 3).
-
-    - `tracking="integral"` (LQI): augmented state `[x1, v1, x2, v2, xi]`,
-      $\dot\xi = x_2 - r$; `Q` is 5x5. This is the PSO benchmark's design.
-    - `tracking="feedforward"`: `Q` is 4x4, $u = N_u r - K(x - N_x r)$.
-    - `tracking="none"`: pure regulator (the paper's Eq. 27 as written), `Q` 4x4, `k_r=0`.
-
-    `R` is 1x1 (N^-2 in the cost). Differentiable in `params`, `Q` and `R`.
-    """
-    if tracking not in ("integral", "feedforward", "none"):
-        raise ValueError(
-            f"`tracking` must be 'integral', 'feedforward' or 'none'; got {tracking!r}"
-        )
-    model = linear_model(params, include_rotor=include_rotor)
-    A, Bu = model.A, model.B_control
-    C = TRACKED_OUTPUT.astype(A.dtype)
-    R = jnp.atleast_2d(_f(R))
-    if tracking == "integral":
-        res = lqr(A, Bu, Q, R, integral_action=C, newton_steps=newton_steps, throw=throw)
-        return StateFeedback(K=res.K, k_r=jnp.zeros(1, A.dtype), C_int=C, design=res)
-    res = lqr(A, Bu, Q, R, newton_steps=newton_steps, throw=throw)
-    if tracking == "feedforward":
-        Nx, Nu = reference_feedforward(A, Bu, C)
-        k_r = (Nu + res.K @ Nx)[:, 0]
-    else:
-        k_r = jnp.zeros(1, A.dtype)
-    return StateFeedback(K=res.K, k_r=k_r, C_int=jnp.zeros((0, 4), A.dtype), design=res)
-
-
-# --------------------------------------------------------------------------------------
-# references, disturbances, noise
-# --------------------------------------------------------------------------------------
-
-
-class StepReference(eqx.Module):
-    """Set-point step of the end-effector position: `r(t) = amplitude` for `t >= t_step`, m."""
-
-    amplitude: Float[Array, ""] = eqx.field(converter=_f, default=0.02)  # m
-    t_step: Float[Array, ""] = eqx.field(converter=_f, default=0.0)  # s
-
-    def __call__(self, t):
-        return jnp.where(t >= self.t_step, self.amplitude, 0.0)
-
-
-def _min_jerk(s):
-    s = jnp.clip(s, 0.0, 1.0)
-    return 10 * s**3 - 15 * s**4 + 6 * s**5
-
-
-class StrokeReference(eqx.Module):
-    r"""Stroke profile of an elbow movement: a minimum-jerk move of `x2` from `start` to
-    `end` (m) over `duration` (s) beginning at `t_start` (s).
-
-    $r(t) = r_0 + (r_1 - r_0)(10\sigma^3 - 15\sigma^4 + 6\sigma^5)$,
-    $\sigma = \mathrm{clip}((t - t_0)/T, 0, 1)$: the stroke that follows a min-jerk elbow
-    flexion (`seajax.min_jerk_elbow`) through a linkage with a constant ratio.
-    """
-
-    start: Float[Array, ""] = eqx.field(converter=_f, default=0.0)
-    end: Float[Array, ""] = eqx.field(converter=_f, default=0.02)
-    duration: Float[Array, ""] = eqx.field(converter=_f, default=0.5)
-    t_start: Float[Array, ""] = eqx.field(converter=_f, default=0.0)
-
-    def __call__(self, t):
-        return self.start + (self.end - self.start) * _min_jerk((t - self.t_start) / self.duration)
-
-
-class ForearmLoad(eqx.Module):
-    r"""Forearm weight during an elbow movement (paper Eq. 21), N on the output mass.
-
-    $F_{load}(t) = m_{arm} g \sin\theta(t)$, with $\theta$ moving from `theta_start` to
-    `theta_end` (rad; default 30 -> 150 deg) over `duration` (s): `profile="linear"` (the
-    PSO benchmark task), `"min_jerk"` or `"sinusoidal"` (flexion and back, period
-    `2 * duration`). `mass` default 2.1 kg (paper; paper_notes.md item 9).
-    """
-
-    mass: Float[Array, ""] = eqx.field(converter=_f, default=2.1)  # kg
-    g: Float[Array, ""] = eqx.field(converter=_f, default=9.81)  # m/s^2
-    theta_start: Float[Array, ""] = eqx.field(converter=_f, default=30 * _DEG)  # rad
-    theta_end: Float[Array, ""] = eqx.field(converter=_f, default=150 * _DEG)  # rad
-    duration: Float[Array, ""] = eqx.field(converter=_f, default=1.0)  # s
-    profile: str = eqx.field(static=True, default="linear")
-
-    def __check_init__(self):
-        if self.profile not in ("linear", "min_jerk", "sinusoidal"):
-            raise ValueError(
-                f"`profile` must be 'linear', 'min_jerk' or 'sinusoidal'; got {self.profile!r}"
-            )
-
-    def theta(self, t):
-        s = t / self.duration
-        if self.profile == "linear":
-            shape = jnp.clip(s, 0.0, 1.0)
-        elif self.profile == "min_jerk":
-            shape = _min_jerk(s)
-        else:
-            shape = 0.5 - 0.5 * jnp.cos(jnp.pi * s)
-        return self.theta_start + (self.theta_end - self.theta_start) * shape
-
-    def __call__(self, t):
-        return self.mass * self.g * jnp.sin(self.theta(t))
-
-
-class StepLoad(eqx.Module):
-    """Step change of the load on the output mass: `magnitude` N from `t_step` s on."""
-
-    magnitude: Float[Array, ""] = eqx.field(converter=_f, default=10.0)
-    t_step: Float[Array, ""] = eqx.field(converter=_f, default=0.5)
-
-    def __call__(self, t):
-        return jnp.where(t >= self.t_step, self.magnitude, 0.0)
-
-
-class SensorNoise(eqx.Module):
-    """White Gaussian noise on the measured state `[x1, v1, x2, v2]`, sampled on the time grid.
-
-    `std` per state (m, m/s); `key` an explicit PRNG key (same key, same noise). Between
-    samples the noise is linearly interpolated (first-order hold), like the other inputs.
-    """
-
-    std: Float[Array, " 4"] = eqx.field(converter=_f)
-    key: PRNGKeyArray
-
-    def sample(self, ts):
-        return self.std * jr.normal(self.key, (ts.shape[0], 4), dtype=ts.dtype)
-
-
-class Scenario(eqx.Module):
-    """A reference `r(t)` (m) for `x2`, disturbances summed into `F_load(t)` (N), optional noise."""
-
-    reference: eqx.Module = eqx.field(default_factory=StepReference)
-    disturbances: tuple = ()
-    noise: SensorNoise | None = None
-
-    def sample(self, ts: Float[Array, " times"]) -> Float[Array, "times 6"]:
-        """Input samples `[r, F_load, n_x1, n_v1, n_x2, n_v2]` on `ts`."""
-        r = jax.vmap(self.reference)(ts)
-        d = jnp.zeros_like(ts)
-        for dist in self.disturbances:
-            d = d + jax.vmap(dist)(ts)
-        n = jnp.zeros((ts.shape[0], 4), ts.dtype) if self.noise is None else self.noise.sample(ts)
-        return jnp.concatenate([r[:, None], d[:, None], n], axis=1)
-
-
-# --------------------------------------------------------------------------------------
-# closed loop
-# --------------------------------------------------------------------------------------
+def _is_traced(*xs) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in xs)
 
 
 class ClosedLoopResult(eqx.Module):
@@ -264,19 +85,24 @@ class ClosedLoopResult(eqx.Module):
     `xi` `(times, n_i)` integrator (m s), `u` motor force after saturation (N), `r`
     reference (m), `d` load `F_load` (N), `deflection` $x_1 - x_2$ (m),
     `interaction_force` $4k(x_1 - x_2) + 2C_1(v_1 - v_2)$ (N, the force the springs pass to
-    the limb), `state` the raw plant state (7 columns for the stepper).
+    the limb), `state` the raw plant state (7 columns for the stepper), `xc`
+    `(times, n_c)` the controller's state, `u_command` the force command before
+    saturation (N), `measured` `(times, n_y)` what the controller's sensors read.
     **Properties:** `y` (= `x2`), `error` (`y - r`).
     """
 
-    ts: Float[Array, " times"]
-    x: Float[Array, "times 4"]
-    xi: Float[Array, "times n_i"]
-    u: Float[Array, " times"]
-    r: Float[Array, " times"]
-    d: Float[Array, " times"]
-    deflection: Float[Array, " times"]
-    interaction_force: Float[Array, " times"]
+    ts: Float[Array, " times"]  # s
+    x: Float[Array, "times 4"]  # m, m/s
+    xi: Float[Array, "times n_i"]  # m s
+    u: Float[Array, " times"]  # N
+    r: Float[Array, " times"]  # m
+    d: Float[Array, " times"]  # N
+    deflection: Float[Array, " times"]  # m
+    interaction_force: Float[Array, " times"]  # N
     state: Float[Array, "times n_state"]
+    xc: Float[Array, "times n_c"]
+    u_command: Float[Array, " times"]  # N
+    measured: Float[Array, "times n_y"]
 
     @property
     def y(self):
@@ -287,30 +113,39 @@ class ClosedLoopResult(eqx.Module):
         return self.x[:, 2] - self.r
 
 
-def closed_loop_matrices(
-    A: Float[Array, "n_x n_x"],
-    B_u: Float[Array, "n_x 1"],
-    B_d: Float[Array, "n_x 1"],
-    controller: StateFeedback,
-) -> tuple[Float[Array, "n_s n_s"], Float[Array, "n_s 6"]]:
-    r"""The linear closed loop $\dot s = A_{cl} s + B_w w$, $w = [r, F_{load}, n]$.
+class _Plant(eqx.Module):
+    """The plant under control: its field with inputs `[u, F_load]` and its mechanical state."""
 
-    $A_{cl} = A_a - B_a K$ with $A_a = [[A, 0], [C_i, 0]]$, $B_a = [B_u; 0]$;
-    $B_w = [B_a k_r - [0; 1],\ [B_d; 0],\ -B_a K_x]$ ($K_x$ the first `n_x` columns of `K`).
-    """
-    n = A.shape[0]
-    ni = controller.n_i
-    Aa, Ba = augment_integral(A, B_u, controller.C_int) if ni else (A, B_u)
-    Acl = Aa - Ba @ controller.K
-    br = Ba @ controller.k_r[:, None] - jnp.concatenate(
-        [jnp.zeros((n, 1), A.dtype), jnp.ones((ni, 1), A.dtype)], axis=0
-    )
-    bd = jnp.concatenate([B_d, jnp.zeros((ni, 1), A.dtype)], axis=0)
-    bn = -Ba @ controller.K[:, :n]
-    return Acl, jnp.concatenate([br, bd, bn], axis=1)
+    params: SEAParams
+    A: Float[Array, "4 4"] | None
+    B: Float[Array, "4 2"] | None
+    model: str = eqx.field(static=True)
+
+    @property
+    def n_state(self) -> int:
+        return 4 if self.model == "linear" else 7
+
+    def mechanical(self, z: Float[Array, "... n_state"]) -> Float[Array, "... 4"]:
+        if self.model == "linear":
+            return z
+        from .._plant.stepper import stepper_mechanical
+
+        return stepper_mechanical(z, self.params)
+
+    def field(self, t, z, u: Float[Array, " 1"], d: Float[Array, " 1"]):
+        w = jnp.concatenate([u, d])
+        if self.model == "linear":
+            return self.A @ z + self.B @ w
+        from .._plant.stepper import stepper_field
+
+        return stepper_field(t, z, w, self.params, drive="torque")
 
 
-def _limit(force_limit, params, model):
+def _saturate(u, limit):
+    return u if limit is None else jnp.clip(u, -limit, limit)
+
+
+def _limit(force_limit, params):
     if force_limit is None:
         return None
     if isinstance(force_limit, str):
@@ -324,32 +159,248 @@ def _limit(force_limit, params, model):
     return _f(force_limit)
 
 
-def _sat(u, limit):
-    return u if limit is None else jnp.clip(u, -limit, limit)
+def _noise(scenario, sensor_noise, ts, n_v):
+    """Sensor-noise samples `(times, n_v)`: `sensor_noise`, the scenario's, or zeros."""
+    n = ts.shape[0]
+    if sensor_noise is not None and scenario.noise is not None:
+        raise ValueError(
+            "pass the sensor noise as `scenario.noise` or as `sensor_noise`, not both"
+        )
+    if sensor_noise is not None:
+        V = _f(sensor_noise)
+        if V.shape != (n, n_v):
+            raise ValueError(f"`sensor_noise` must have shape ({n}, {n_v}); got {V.shape}")
+        return V
+    if scenario.noise is None:
+        return jnp.zeros((n, n_v), ts.dtype)
+    if scenario.noise.std.shape != (n_v,):
+        raise ValueError(
+            f"`scenario.noise.std` must have shape ({n_v},), one per sensor of the "
+            f"controller; got {scenario.noise.std.shape}"
+        )
+    return scenario.noise.sample(ts)
 
 
-def _linear_field(t, s, args):
-    A, B, ctrl, sig, limit = args
-    n = A.shape[0]
-    w = sig(t)
-    x, xi = s[:n], s[n:]
-    u = _sat(ctrl(x + w[2:], xi, w[0]), limit)
-    dx = A @ x + B @ jnp.concatenate([u, w[1:2]])
-    dxi = ctrl.C_int @ x - w[0]
-    return jnp.concatenate([dx, dxi])
+def _loop_field(t, s, args):
+    plant, ctrl, sig, limit = args
+    w = sig(t)  # [r, F_load, v]
+    z, c = s[: plant.n_state], s[plant.n_state :]
+    y = ctrl.measure(plant.mechanical(z), w[2:])
+    u = _saturate(ctrl.output(c, y, w[0]), limit)
+    return jnp.concatenate([plant.field(t, z, u, w[1:2]), ctrl.dynamics(c, y, w[0], u)])
 
 
-def _stepper_field(t, s, args):
-    from .._plant.stepper import stepper_field, stepper_mechanical
+def _held_field(t, z, args):
+    plant, u, scenario = args
+    return plant.field(t, z, u[None], scenario.load(t)[None])
 
-    params, ctrl, sig, limit = args
-    w = sig(t)
-    z, xi = s[:7], s[7:]
-    mech = stepper_mechanical(z, params)
-    u = _sat(ctrl(mech + w[2:], xi, w[0]), limit)
-    dz = stepper_field(t, z, jnp.concatenate([u, w[1:2]]), params, drive="torque")
-    dxi = ctrl.C_int @ mech - w[0]
-    return jnp.concatenate([dz, dxi])
+
+def _exact_steps(ts, W):
+    """The step of `lsim`: `ts[1] - ts[0]` for a uniform grid, the steps of a concrete
+    non-uniform one; a traced `ts` must be uniform (run-time check, threaded through `W`)."""
+    h = ts[1] - ts[0]
+    if _is_traced(ts):
+        tol = 1e-9 * jnp.abs(h) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
+        W = eqx.error_if(
+            W,
+            jnp.max(jnp.abs(jnp.diff(ts) - h)) > tol,
+            "`ts` must be uniformly spaced for method='exact' when `ts` is traced (under "
+            "jit/vmap/grad; within 1e-9 of the step); pass a concrete `ts` (a non-uniform "
+            "one is then discretised step by step) or use method='diffrax'",
+        )
+        return h, W
+    steps = np.diff(np.asarray(ts))
+    if np.allclose(steps, steps[0], rtol=1e-9, atol=0):
+        return h, W
+    return jnp.asarray(steps, ts.dtype), W
+
+
+def _check_sample_grid(ts, dt, r):
+    """A discrete controller runs on `ts`: consecutive samples must be `dt` apart."""
+    msg = "`ts` must be the discrete controller's sample grid, spaced by `controller.dt`"
+    if _is_traced(ts, dt):
+        tol = 1e-9 * jnp.abs(dt) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
+        bad = jnp.max(jnp.abs(jnp.diff(ts) - dt)) > tol
+        return eqx.error_if(r, bad, msg + " (checked at run time: `ts` or `dt` is traced)")
+    steps, h = np.diff(np.asarray(ts)), float(np.asarray(dt))
+    if not np.allclose(steps, h, rtol=1e-9, atol=0):
+        raise ValueError(
+            f"{msg} = {h:.6g} s; got steps from {steps.min():.6g} to {steps.max():.6g} s"
+        )
+    return r
+
+
+def _sampled(plant, ctrl, scenario, ts, r, V, z0, c0, limit, method, substeps, solve):
+    """A discrete controller in the loop: a scan over the samples, the force held."""
+    from .._plant.simulate import integrate
+
+    dt = ctrl.dt
+    if method == "exact":
+        Ad, Bd, _ = c2d(plant.A, plant.B, dt / substeps)
+
+    def advance(z, u, t0):
+        if method == "exact":
+
+            def sub(zz, j):
+                tj = t0 + j * dt / substeps
+                return Ad @ zz + Bd @ jnp.stack([u, scenario.load(tj)]), None
+
+            return jax.lax.scan(sub, z, jnp.arange(substeps))[0]
+        seg = jnp.stack([t0, t0 + dt])
+        return integrate(_held_field, z, seg, (plant, u, scenario), **solve)[-1]
+
+    def sense_and_step(z, c, k):
+        y = ctrl.measure(plant.mechanical(z), V[k])
+        c_next, u, v = ctrl.step(c, y, r[k])
+        return c_next, _saturate(u, limit), v, y
+
+    def body(carry, k):
+        z, c = carry
+        c_next, u, v, y = sense_and_step(z, c, k)
+        return (advance(z, u, ts[k]), c_next), (z, c, u, v, y)
+
+    n = ts.shape[0] - 1
+    (zN, cN), outs = jax.lax.scan(body, (z0, c0), jnp.arange(n))
+    _, uN, vN, yN = sense_and_step(zN, cN, n)  # the last force is computed, not applied
+    last = (zN, cN, uN, vN, yN)
+    return tuple(jnp.concatenate([a, b[None]]) for a, b in zip(outs, last))
+
+
+def _result(plant, ctrl, ts, Z, C, U, Ucmd, Y, r, d) -> ClosedLoopResult:
+    X = plant.mechanical(Z)
+    defl = X[:, 0] - X[:, 2]
+    p = plant.params
+    return ClosedLoopResult(
+        ts=ts, x=X, xi=jax.vmap(ctrl.integrator)(C), u=U, r=r, d=d, deflection=defl,
+        interaction_force=4 * p.k * defl + 2 * p.c1 * (X[:, 1] - X[:, 3]), state=Z,
+        xc=C, u_command=Ucmd, measured=Y,
+    )  # fmt: skip
+
+
+def simulate_closed_loop(
+    params: SEAParams,  # the plant's
+    controller: AbstractController,
+    scenario: Scenario,  # resolved against `params`
+    ts: Float[Array, " times"],  # s
+    *,
+    model: str = "linear",  # or "stepper"
+    method: str = "auto",  # "exact", "diffrax"
+    force_limit: float | str | None = None,  # N, "stall" or None
+    include_rotor: bool = False,  # of the linear plant
+    x0: Float[Array, " n_state"] | None = None,  # m, m/s (linear), stepper state
+    c0: Float[Array, " n_c"] | None = None,  # controller state
+    sensor_noise: Float[Array, "times n_v"] | None = None,  # on the controller's sensors
+    substeps: int = 1,  # discrete controller, exact path
+    solver=None,  # a diffrax solver (Tsit5)
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    max_steps: int = _MAX_STEPS,
+) -> ClosedLoopResult:
+    r"""Simulate the SEA under any `controller` in `scenario`, on `ts` (module doc).
+
+    **Arguments:**
+
+    - `params`: `SEAParams` of the plant (may differ from the design's: robustness); the
+      scenario is resolved against it (`Scenario.resolve`: e.g. the forearm mass).
+    - `controller`: an `AbstractContinuousController` or an `AbstractDiscreteController`.
+    - `scenario`: a `Scenario`; `ts`: output times, s (for a discrete controller its
+      sample grid, spaced by `controller.dt`); the run starts at `ts[0]` from `x0`, `c0`.
+    - `model`: `"linear"` or `"stepper"`; `include_rotor`: the linear plant's rotor.
+    - `method`: `"exact"`, `"diffrax"` or `"auto"` (continuous: exact when possible;
+      discrete: diffrax).
+    - `force_limit`: actuator limit, N: a number, `"stall"` (`stall_force(params)`) or
+      `None` (none here; the stepper drive still clips its torque at the stall force).
+    - `x0`: plant state (4 linear, 7 stepper; default at rest); `c0`: controller state
+      (default `controller.init()`).
+    - `sensor_noise`: samples `(len(ts), n_v)` on the controller's sensors (or give
+      `scenario.noise`; default none); `substeps`: sub-steps of the discrete exact path.
+    - `solver`, `rtol`, `atol`, `max_steps`: for diffrax (`integrate`).
+
+    **Returns:** `ClosedLoopResult`. **Raises:** `ValueError` naming the argument for a
+    bad `model`, `method`, `ts`, `force_limit`, `x0`, `c0`, noise shape, or an `"exact"`
+    request the loop cannot meet; `TypeError` for a `controller` of another kind.
+    """
+    if model not in MODELS:
+        raise ValueError(f"`model` must be 'linear' or 'stepper'; got {model!r}")
+    if method not in ("auto", "exact", "diffrax"):
+        raise ValueError(f"`method` must be 'auto', 'exact' or 'diffrax'; got {method!r}")
+    if not isinstance(controller, AbstractController):
+        raise TypeError(
+            "`controller` must be an AbstractController (StateFeedback, LQGController, "
+            f"DiscreteController, ...); got {type(controller).__name__}"
+        )
+    discrete = isinstance(controller, AbstractDiscreteController)
+    if not (discrete or isinstance(controller, AbstractContinuousController)):
+        raise TypeError(
+            "`controller` must subclass AbstractContinuousController or "
+            f"AbstractDiscreteController; got {type(controller).__name__}"
+        )
+    controller.check()
+    ts = _f(ts)
+    if ts.ndim != 1 or ts.shape[0] < 2:
+        raise ValueError(f"`ts` must be a 1-D array of at least 2 times; got shape {ts.shape}")
+    limit = _limit(force_limit, params)
+    linear = None if discrete else controller.linear()
+    if method == "auto":
+        exact_ok = model == "linear" and limit is None and linear is not None
+        method = "exact" if exact_ok and not discrete else "diffrax"
+    if method == "exact" and discrete and model != "linear":
+        raise ValueError("`method='exact'` needs model='linear' for a discrete controller")
+    if method == "exact" and not discrete and (model != "linear" or limit is not None):
+        raise ValueError(
+            "`method='exact'` needs model='linear' and force_limit=None (saturation makes the "
+            f"loop nonlinear); got model={model!r}, force_limit={force_limit!r}"
+        )
+    if method == "exact" and not discrete and linear is None:
+        raise ValueError("`method='exact'` needs a linear controller (`controller.linear()`)")
+    if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
+        raise ValueError(f"`substeps` must be a positive int; got {substeps!r}")
+
+    scenario = scenario.resolve(params)
+    if model == "linear":
+        lm = linear_model(params, include_rotor=include_rotor)
+        plant = _Plant(params=params, A=lm.A, B=lm.B, model=model)
+        z0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
+    else:
+        from .._plant.stepper import stepper_initial_state
+
+        plant = _Plant(params=params, A=None, B=None, model=model)
+        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
+    if z0.shape != (plant.n_state,):
+        raise ValueError(
+            f"`x0` must have shape ({plant.n_state},) for model={model!r}; got {z0.shape}"
+        )
+    init = controller.init()
+    c0 = init if c0 is None else _f(c0)
+    if c0.shape != init.shape:
+        raise ValueError(f"`c0` must have shape {init.shape}; got {c0.shape}")
+    V = _noise(scenario, sensor_noise, ts, controller.n_v)
+    r = jax.vmap(scenario.reference)(ts)
+    d = jax.vmap(scenario.load)(ts)
+    solve = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+
+    if discrete:
+        r = _check_sample_grid(ts, controller.dt, r)
+        Z, C, U, Ucmd, Y = _sampled(
+            plant, controller, scenario, ts, r, V, z0, c0, limit, method, substeps, solve
+        )
+        return _result(plant, controller, ts, Z, C, U, Ucmd, Y, r, d)
+
+    W = jnp.concatenate([r[:, None], d[:, None], V], axis=1)
+    s0 = jnp.concatenate([z0, c0])
+    if method == "exact":
+        Acl, Bw = linear.close(plant.A, plant.B[:, :1], plant.B[:, 1:])
+        h, W = _exact_steps(ts, W)
+        S = lsim(Acl, Bw, W, h, x0=s0, hold="foh")
+    else:
+        from .._plant.simulate import integrate
+
+        sig = SampledInput(ts, W, hold="foh")
+        S = integrate(_loop_field, s0, ts, (plant, controller, sig, limit), **solve)
+    Z, C = S[:, : plant.n_state], S[:, plant.n_state :]
+    Y = jax.vmap(controller.measure)(plant.mechanical(Z), V)
+    Ucmd = jax.vmap(controller.output)(C, Y, r)[:, 0]
+    return _result(plant, controller, ts, Z, C, _saturate(Ucmd, limit), Ucmd, Y, r, d)
 
 
 def closed_loop(
@@ -366,9 +417,13 @@ def closed_loop(
     solver=None,
     rtol: float = 1e-8,
     atol: float = 1e-10,
-    max_steps: int = 200_000,
+    max_steps: int = _MAX_STEPS,
 ) -> ClosedLoopResult:
-    r"""Simulate the SEA under `controller` in `scenario`, returning states on `ts`.
+    r"""Simulate the SEA under state feedback in `scenario`, returning states on `ts`.
+
+    $u = \mathrm{sat}_{F_{max}}(-K[x + n; \xi] + k_r r)$, $\dot\xi = C_i x - r$:
+    `simulate_closed_loop` with a `StateFeedback`, the scenario's noise `n` on the
+    measured state.
 
     **Arguments:**
 
@@ -376,8 +431,8 @@ def closed_loop(
     - `controller`: a `StateFeedback` (e.g. from `sea_lqr`).
     - `scenario`: a `Scenario` (reference, loads, noise); its signals are sampled on
       `ts` and linearly interpolated between samples.
-    - `ts`: output times, s (uniform for `method="exact"`); the simulation starts at `ts[0]`
-      from rest (`x0`, integrator zero).
+    - `ts`: output times, s; the simulation starts at `ts[0]` from rest (`x0`,
+      integrator zero). `method="exact"` steps a non-uniform concrete `ts` exactly.
     - `model`: `"linear"` or `"stepper"` (torque mode).
     - `method`: `"exact"` (linear, no saturation: exact FOH recurrence), `"diffrax"`, or
       `"auto"` (exact when possible).
@@ -390,83 +445,10 @@ def closed_loop(
 
     **Returns:** `ClosedLoopResult`.
     """
-    if model not in ("linear", "stepper"):
-        raise ValueError(f"`model` must be 'linear' or 'stepper'; got {model!r}")
-    if method not in ("auto", "exact", "diffrax"):
-        raise ValueError(f"`method` must be 'auto', 'exact' or 'diffrax'; got {method!r}")
-    ts = jnp.asarray(ts, dtype=jnp.result_type(float))
-    if ts.ndim != 1 or ts.shape[0] < 2:
-        raise ValueError(f"`ts` must be a 1-D array of at least 2 times; got shape {ts.shape}")
     if model == "stepper" and force_limit is None:
         force_limit = "stall"
-    limit = _limit(force_limit, params, model)
-    if method == "auto":
-        method = "exact" if (model == "linear" and limit is None) else "diffrax"
-    if method == "exact" and (model != "linear" or limit is not None):
-        raise ValueError(
-            "`method='exact'` needs model='linear' and force_limit=None (saturation makes the "
-            f"loop nonlinear); got model={model!r}, force_limit={force_limit!r}"
-        )
-    if controller.K.shape != (1, 4 + controller.n_i):
-        raise ValueError(
-            f"`controller.K` must have shape (1, {4 + controller.n_i}); got {controller.K.shape}"
-        )
-    W = scenario.sample(ts)
-    ni = controller.n_i
-    if model == "linear":
-        lm = linear_model(params, include_rotor=include_rotor)
-        A, B = lm.A, lm.B
-        x0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
-        if x0.shape != (4,):
-            raise ValueError(f"`x0` must have shape (4,) for model='linear'; got {x0.shape}")
-        s0 = jnp.concatenate([x0, jnp.zeros(ni, ts.dtype)])
-        if method == "exact":
-            _check_uniform(ts)
-            Acl, Bw = closed_loop_matrices(A, B[:, :1], B[:, 1:], controller)
-            S = lsim(Acl, Bw, W, ts[1] - ts[0], x0=s0, hold="foh")
-        else:
-            from .._plant.simulate import integrate
-
-            sig = SampledInput(ts, W, hold="foh")
-            S = integrate(
-                _linear_field, s0, ts, (A, B, controller, sig, limit),
-                solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-            )  # fmt: skip
-        X = S[:, :4]
-        state = X
-    else:
-        from .._plant.simulate import integrate
-        from .._plant.stepper import stepper_initial_state, stepper_mechanical
-
-        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
-        if z0.shape != (7,):
-            raise ValueError(f"`x0` must have shape (7,) for model='stepper'; got {z0.shape}")
-        s0 = jnp.concatenate([z0, jnp.zeros(ni, ts.dtype)])
-        sig = SampledInput(ts, W, hold="foh")
-        S = integrate(
-            _stepper_field, s0, ts, (params, controller, sig, limit),
-            solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-        )  # fmt: skip
-        state = S[:, :7]
-        X = stepper_mechanical(state, params)
-    XI = S[:, S.shape[1] - ni :] if ni else jnp.zeros((ts.shape[0], 0), ts.dtype)
-    u = jax.vmap(lambda x, xi, w: _sat(controller(x + w[2:], xi, w[0]), limit))(X, XI, W)[:, 0]
-    defl = X[:, 0] - X[:, 2]
-    f_int = 4 * params.k * defl + 2 * params.c1 * (X[:, 1] - X[:, 3])
-    return ClosedLoopResult(
-        ts=ts, x=X, xi=XI, u=u, r=W[:, 0], d=W[:, 1], deflection=defl,
-        interaction_force=f_int, state=state,
+    return simulate_closed_loop(
+        params, controller, scenario, ts, model=model, method=method, force_limit=force_limit,
+        include_rotor=include_rotor, x0=x0, solver=solver, rtol=rtol, atol=atol,
+        max_steps=max_steps,
     )  # fmt: skip
-
-
-def _check_uniform(ts):
-    try:
-        t = np.asarray(ts)
-    except Exception:  # traced: trust the caller
-        return
-    dt = np.diff(t)
-    if not np.allclose(dt, dt[0], rtol=1e-9, atol=0):
-        raise ValueError(
-            "`ts` must be uniformly spaced for method='exact'; got steps from "
-            f"{dt.min():.6g} to {dt.max():.6g} s"
-        )

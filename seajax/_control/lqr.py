@@ -21,27 +21,26 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Complex, Float
 
-from .riccati import RiccatiSolution, _check_finite, care, dare
+from .riccati import RESIDUAL_TOL, RiccatiSolution, _check_finite, care, dare
 
-__all__ = ["LQRResult", "lqr", "dlqr", "reference_feedforward", "augment_integral"]
+__all__ = ["LQRDesign", "LQRResult", "lqr", "dlqr", "reference_feedforward", "augment_integral"]
 
 
-class LQRResult(eqx.Module):
-    r"""Result of `lqr`/`dlqr`; unpacks as `K, S, E` like python-control.
+class LQRDesign(eqx.Module):
+    r"""What `LQRResult` and `LQRBatch` share: python-control's `(K, S, E)` and the status.
 
-    **Fields:** `K` `(n_u, n_s)` gain (`u = -K s`), `S` `(n_s, n_s)` Riccati solution,
-    `A_cl` `(n_s, n_s)` closed-loop matrix `A - B K`, `solution` (the `RiccatiSolution`
-    with the traced status), `discrete` (static). `n_s = n_x + n_i` with integral action.
-
-    **Properties:** `E` closed-loop eigenvalues (computed on access: NumPy when concrete,
-    `jnp.linalg.eigvals` (CPU only) when traced), `ok`, `converged`, `residual`, `stable`.
+    Unpacks and indexes as the tuple `(K, S, E)` that `control.lqr` returns
+    (`K, S, E = res`, `res[0]`, `res[-1]`, `res[:2]`, `len(res) == 3`); `E`, the
+    closed-loop eigenvalues, is computed on access (NumPy when concrete,
+    `jnp.linalg.eigvals` (CPU only) when traced). `ok`, `converged`, `residual`,
+    `stable`, `iterations` are those of `solution` (a `RiccatiSolution`): `ok` is the
+    one success flag of every seajax LQR design, batched or not.
     """
 
-    K: Float[Array, "n_u n_s"]
-    S: Float[Array, "n_s n_s"]
-    A_cl: Float[Array, "n_s n_s"]
-    solution: RiccatiSolution
-    discrete: bool = eqx.field(static=True, default=False)
+    K: eqx.AbstractVar[Array]
+    S: eqx.AbstractVar[Array]
+    A_cl: eqx.AbstractVar[Array]
+    solution: eqx.AbstractVar[RiccatiSolution]
 
     @property
     def E(self) -> Complex[Array, "... n_s"]:
@@ -51,11 +50,28 @@ class LQRResult(eqx.Module):
         except Exception:  # traced
             return jnp.linalg.eigvals(self.A_cl)
 
+    def _item(self, i: int):
+        return self.K if i == 0 else self.S if i == 1 else self.E
+
     def __iter__(self):
         return iter((self.K, self.S, self.E))
 
+    def __len__(self) -> int:
+        return 3
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return tuple(self._item(i) for i in range(3)[index])
+        try:
+            return self._item(range(3)[index])
+        except IndexError:
+            raise IndexError(
+                f"{type(self).__name__} index out of range: it indexes as (K, S, E); got {index}"
+            ) from None
+
     @property
     def ok(self) -> Bool[Array, "..."]:
+        """`solution.ok`: converged, stable, `R` positive definite, all finite."""
         return self.solution.ok
 
     @property
@@ -69,6 +85,28 @@ class LQRResult(eqx.Module):
     @property
     def stable(self) -> Bool[Array, "..."]:
         return self.solution.stable
+
+    @property
+    def iterations(self) -> Array:
+        return self.solution.iterations
+
+
+class LQRResult(LQRDesign):
+    r"""Result of `lqr`/`dlqr`; unpacks and indexes as `(K, S, E)` like python-control.
+
+    **Fields:** `K` `(n_u, n_s)` gain (`u = -K s`), `S` `(n_s, n_s)` Riccati solution,
+    `A_cl` `(n_s, n_s)` closed-loop matrix `A - B K`, `solution` (the `RiccatiSolution`
+    with the traced status), `discrete` (static). `n_s = n_x + n_i` with integral action.
+
+    **Properties** (`LQRDesign`): `E` closed-loop eigenvalues (on access), `ok`,
+    `converged`, `residual`, `stable`, `iterations`.
+    """
+
+    K: Float[Array, "n_u n_s"]
+    S: Float[Array, "n_s n_s"]
+    A_cl: Float[Array, "n_s n_s"]
+    solution: RiccatiSolution
+    discrete: bool = eqx.field(static=True, default=False)
 
 
 def augment_integral(
@@ -138,6 +176,7 @@ def lqr(
     max_iter: int = 60,
     tol: float = 1e-9,
     newton_steps: int = 1,
+    residual_tol: float = RESIDUAL_TOL,
     linsolve: str = "auto",
     throw: bool = True,
 ) -> LQRResult:
@@ -150,10 +189,10 @@ def lqr(
     the SEA, `linear_model(p).B_control`, F_load is a disturbance, paper_notes.md item 3), `Q`,
     `R`, `N` as python-control. `integral_action`: `C` `(n_i, n_x)` to augment with
     integrators of `C x` (then `Q` is `(n_x+n_i)` square and `K` `(n_u, n_x+n_i)`).
-    `max_iter`, `tol`, `newton_steps`, `linsolve`, `throw`: see `care`.
+    `max_iter`, `tol`, `newton_steps`, `residual_tol`, `linsolve`, `throw`: see `care`.
 
-    **Returns:** `LQRResult` (`K, S, E = lqr(...)`). jit/vmap/grad pass through `K` and
-    `S` (implicit differentiation of the CARE).
+    **Returns:** `LQRResult` (`K, S, E = lqr(...)`, or `lqr(...)[0]` for `K`). jit/vmap/grad
+    pass through `K` and `S` (implicit differentiation of the CARE).
 
     **Raises:** `ValueError` for bad shapes (naming the argument and the shape received);
     with `throw=True` and concrete arguments, `ValueError` for NaN or inf entries in `A`,
@@ -162,12 +201,10 @@ def lqr(
     failure raises at run time whichever of `K`, `S`, `A_cl` is used; with `throw=False`
     read `ok`.
     """
-    A, B, Q, R, N = _prepare(A, B, Q, R, N, integral_action, discrete=False, throw=throw)
-    sol = care(
-        A, B, Q, R, N, max_iter=max_iter, tol=tol, newton_steps=newton_steps,
-        linsolve=linsolve, throw=throw,
+    return _design(
+        False, A, B, Q, R, N, integral_action, max_iter=max_iter, tol=tol,
+        newton_steps=newton_steps, residual_tol=residual_tol, linsolve=linsolve, throw=throw,
     )  # fmt: skip
-    return LQRResult(K=sol.K, S=sol.X, A_cl=A - B @ sol.K, solution=sol, discrete=False)
 
 
 def dlqr(
@@ -181,6 +218,7 @@ def dlqr(
     max_iter: int = 60,
     tol: float = 1e-13,
     newton_steps: int = 1,
+    residual_tol: float = RESIDUAL_TOL,
     linsolve: str = "auto",
     throw: bool = True,
 ) -> LQRResult:
@@ -188,16 +226,25 @@ def dlqr(
 
     Solves the DARE with `dare`; $K = (R + B^T S B)^{-1}(B^T S A + N^T)$, `u_k = -K x_k`.
     `integral_action=C` augments with $\xi_{k+1} = \xi_k + C x_k$ (python-control).
-    `max_iter`, `tol`, `newton_steps` (Hewer steps after the doubling), `linsolve`,
-    `throw`: see `dare`. Returns an `LQRResult` (`E`: eigenvalues of `A - B K`, inside the
-    unit circle). Errors as `lqr`.
+    `max_iter`, `tol`, `newton_steps` (Hewer steps after the doubling), `residual_tol`,
+    `linsolve`, `throw`: see `dare`. Returns an `LQRResult` (`E`: eigenvalues of `A - B K`,
+    inside the unit circle). Errors as `lqr`.
     """
-    A, B, Q, R, N = _prepare(A, B, Q, R, N, integral_action, discrete=True, throw=throw)
-    sol = dare(
-        A, B, Q, R, N, max_iter=max_iter, tol=tol, newton_steps=newton_steps,
-        linsolve=linsolve, throw=throw,
+    return _design(
+        True, A, B, Q, R, N, integral_action, max_iter=max_iter, tol=tol,
+        newton_steps=newton_steps, residual_tol=residual_tol, linsolve=linsolve, throw=throw,
     )  # fmt: skip
-    return LQRResult(K=sol.K, S=sol.X, A_cl=A - B @ sol.K, solution=sol, discrete=True)
+
+
+def _design(discrete, A, B, Q, R, N, integral_action, *, max_iter, tol, newton_steps,
+            residual_tol, linsolve, throw) -> LQRResult:  # fmt: skip
+    """`lqr` (`care`) or `dlqr` (`dare`): prepare, solve, wrap."""
+    A, B, Q, R, N = _prepare(A, B, Q, R, N, integral_action, discrete=discrete, throw=throw)
+    sol = (dare if discrete else care)(
+        A, B, Q, R, N, max_iter=max_iter, tol=tol, newton_steps=newton_steps,
+        residual_tol=residual_tol, linsolve=linsolve, throw=throw,
+    )  # fmt: skip
+    return LQRResult(K=sol.K, S=sol.X, A_cl=A - B @ sol.K, solution=sol, discrete=discrete)
 
 
 def reference_feedforward(

@@ -26,6 +26,7 @@ __all__ = [
     "matrix_rank",
     "is_stabilizable",
     "is_detectable",
+    "is_hurwitz",
     "ControllabilityReport",
     "sea_controllability",
 ]
@@ -120,6 +121,27 @@ def is_detectable(
     """
     A, C = np.asarray(A, dtype=float), np.atleast_2d(np.asarray(C, dtype=float))
     return is_stabilizable(A.T, C.T, discrete=discrete, rtol=rtol)
+
+
+def is_hurwitz(A: Float[Array, "n_x n_x"]) -> Bool[Array, ""]:
+    r"""`True` iff `A` is Hurwitz: $A^T P + PA = -I$ has a positive definite solution $P$.
+
+    A Lyapunov test, no eigenvalues: pure JAX, jit- and vmap-able (traced `bool`). The
+    solve is `seajax.solve_continuous_lyapunov`; definiteness by Sylvester's criterion
+    (leading minors by unpivoted elimination). A non-finite `P` counts as not Hurwitz.
+    """
+    from .riccati import solve_continuous_lyapunov
+
+    n = A.shape[0]
+    P = solve_continuous_lyapunov(A.T, -jnp.eye(n, dtype=A.dtype), linsolve="lapack")
+    P = 0.5 * (P + P.T)
+    ok = jnp.all(jnp.isfinite(P))
+    M = jnp.where(ok, P, jnp.eye(n, dtype=A.dtype))
+    for _ in range(n):
+        piv = M[0, 0]
+        ok = ok & (piv > 0)
+        M = M[1:, 1:] - jnp.outer(M[1:, 0], M[0, 1:]) / jnp.where(piv == 0, 1.0, piv)
+    return ok
 
 
 class ControllabilityReport(eqx.Module):

@@ -20,10 +20,8 @@ makes the linear prediction valid. Chosen designs are checked on the stepper pla
 diffrax (`check_on_stepper`).
 
 Optimisers: `optimise_codesign` (optax Adam through the closed loop, the box mapped by a
-sigmoid) and `pso_codesign` (`seajax._tune.pso.pso`, the issue-4 swarm). `pareto_sweep`
-runs the gradient optimiser for every (stiffness, force cap) pair of a grid in one `vmap`
-(stiffness fixed per run) and `ParetoFront.nondominated` marks the designs that no other
-safe design beats in all of stiffness, ISE and peak interaction force.
+sigmoid) and `pso_codesign` (`seajax._tune.pso.pso`, the issue-4 swarm). The Pareto
+front over stiffness and force cap is in `seajax._design.pareto`.
 """
 
 from __future__ import annotations
@@ -37,16 +35,10 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float, PRNGKeyArray
 
-from .._control.closed_loop import (
-    ClosedLoopResult,
-    ForearmLoad,
-    Scenario,
-    StrokeReference,
-    closed_loop,
-    closed_loop_matrices,
-    sea_lqr,
-)
+from .._control.closed_loop import ClosedLoopResult, closed_loop
+from .._control.controller import closed_loop_matrices, sea_lqr
 from .._control.measures import ise
+from .._control.scenario import ForearmLoad, Scenario, StrokeReference
 from .._params import SEAParams
 from .._plant.linear import linear_model
 from .._plant.trials import PAPER_TRIALS
@@ -60,12 +52,9 @@ __all__ = [
     "CoDesignResult",
     "optimise_codesign",
     "pso_codesign",
-    "ParetoFront",
-    "pareto_sweep",
     "paper_trials",
     "TrialPoints",
     "check_on_stepper",
-    "pareto_figure",
     "BASELINE_LOG_WEIGHTS",
 ]
 
@@ -128,7 +117,8 @@ def codesign_task(
     (`StrokeReference`); disturbance: the forearm load $m g \sin\theta(t)$ along the same
     min-jerk flexion (`ForearmLoad(profile="min_jerk")`, Eq. 21), applied at t = 0 from
     rest: the arm is released onto the device (the worst case for the interaction force).
-    `forearm_mass` (kg) defaults to `params.forearm_mass`. Horizon `horizon` s, grid `dt`.
+    Its mass and `g` are those of the simulated `params` (`forearm_mass` kg replaces
+    `params.forearm_mass`). Horizon `horizon` s, grid `dt`.
     `k_range` N/m per spring (issue: 10-200 N/mm), `lead_range` m.
     """
     params = SEAParams() if params is None else params
@@ -149,11 +139,7 @@ def codesign_task(
     ts = jnp.linspace(0.0, horizon, int(round(n)) + 1)
     scenario = Scenario(
         reference=StrokeReference(start=0.0, end=stroke, duration=duration, t_start=0.0),
-        disturbances=(
-            ForearmLoad(
-                mass=params.forearm_mass, g=params.g, duration=duration, profile="min_jerk"
-            ),
-        ),  # fmt: skip
+        disturbances=(ForearmLoad(duration=duration, profile="min_jerk"),),
     )
     lower = jnp.array(
         [math.log(k_range[0]), math.log(lead_range[0]), 0.0, -4.0, 0.0, -4.0, 2.0, -9.0]
@@ -234,8 +220,7 @@ def check_on_stepper(
     as a `force` violation)."""
     cap = task.limits.max_interaction_force if cap is None else cap
     p, ctrl, res, cl = _loop(task, z, model="stepper", rtol=rtol, atol=atol)
-    ucmd = jax.vmap(ctrl)(res.x, res.xi, res.r)[:, 0]
-    return _eval(task, z, cap, res, p, ctrl, cl, u_command=ucmd)
+    return _eval(task, z, cap, res, p, ctrl, cl, u_command=res.u_command)
 
 
 class CoDesignResult(eqx.Module):
@@ -247,13 +232,13 @@ class CoDesignResult(eqx.Module):
     last iterate and `ok` is `False`; it is never reported as a safe optimum).
     """
 
-    z: Float[Array, " 8"]
-    stiffness: Float[Array, ""]
-    lead: Float[Array, ""]
-    Q: Float[Array, "5 5"]
-    R: Float[Array, "1 1"]
+    z: Float[Array, " 8"]  # the design vector (module doc)
+    stiffness: Float[Array, ""]  # N/m, per spring
+    lead: Float[Array, ""]  # m
+    Q: Float[Array, "5 5"]  # LQI state weight
+    R: Float[Array, "1 1"]  # N^-2
     evaluation: CoDesignEval
-    history: Float[Array, " iters"]
+    history: Float[Array, " iters"]  # cost per iteration
     ok: Bool[Array, ""]
 
 
@@ -346,95 +331,16 @@ def pso_codesign(
     return _result(task, z, ev, res.history, ev.ok)
 
 
-class ParetoFront(eqx.Module):
-    """`pareto_sweep` output, one entry per (stiffness, cap) run, flattened.
-
-    **Fields:** `stiffness` (N/m per spring), `cap` (N), `lead` (m), `z` `(n, 8)`, `ise`
-    (m^2 s), `peak_force` (N), `ok` (safe), `margins` `(n, 8)`. **Property:**
-    `nondominated` (eager): safe designs that no other safe design beats in stiffness,
-    ISE and peak force at once (all three minimised); `rows()` a list of dicts.
-    """
-
-    stiffness: Float[Array, " n"]
-    cap: Float[Array, " n"]
-    lead: Float[Array, " n"]
-    z: Float[Array, "n 8"]
-    ise: Float[Array, " n"]
-    peak_force: Float[Array, " n"]
-    ok: Bool[Array, " n"]
-    margins: Float[Array, "n 8"]
-
-    @property
-    def nondominated(self) -> np.ndarray:
-        F = np.stack([np.asarray(self.stiffness), np.asarray(self.ise),
-                      np.asarray(self.peak_force)], axis=1)  # fmt: skip
-        ok = np.asarray(self.ok)
-        nd = ok.copy()
-        for i in np.flatnonzero(ok):
-            others = F[ok]
-            dom = np.all(others <= F[i], axis=1) & np.any(others < F[i], axis=1)
-            nd[i] = not dom.any()
-        return nd
-
-    def rows(self) -> list[dict]:
-        nd = self.nondominated
-        return [
-            {
-                "k_N_per_mm": float(self.stiffness[i]) / 1e3,
-                "cap_N": float(self.cap[i]),
-                "lead_mm": float(self.lead[i]) * 1e3,
-                "ise_m2s": float(self.ise[i]),
-                "peak_force_N": float(self.peak_force[i]),
-                "ok": bool(self.ok[i]),
-                "pareto": bool(nd[i]),
-            }  # fmt: skip
-            for i in range(self.ise.shape[0])
-        ]
-
-
-def pareto_sweep(
-    task: CoDesignTask,
-    stiffness: Float[Array, " n_k"],
-    caps: Float[Array, " n_c"],
-    *,
-    n_steps: int = 150,
-    learning_rate: float = 0.05,
-    z0: Float[Array, " 8"] | None = None,
-) -> ParetoFront:
-    """Gradient co-design for every (stiffness, force cap) pair, in one `vmap`.
-
-    Each run fixes the stiffness (N/m per spring) and optimises lead and weights under
-    the cap (N) from the baseline `task.z0(k)` (or `z0` with its stiffness replaced).
-    """
-    ks = _f(stiffness).ravel()
-    cs = _f(caps).ravel()
-    K, Cc = jnp.meshgrid(ks, cs, indexing="ij")
-    K, Cc = K.ravel(), Cc.ravel()
-    base = task.z0() if z0 is None else _f(z0)
-    Z0 = jax.vmap(lambda k: base.at[0].set(jnp.log(k)))(K)
-    run = jax.jit(
-        jax.vmap(
-            lambda z, c: optimise_codesign(
-                task, z, cap=c, fix_stiffness=True, n_steps=n_steps, learning_rate=learning_rate
-            )
-        )
-    )
-    res = run(Z0, Cc)
-    ev = res.evaluation
-    return ParetoFront(stiffness=res.stiffness, cap=Cc, lead=res.lead, z=res.z, ise=ev.ise,
-                       peak_force=ev.peak_force, ok=res.ok, margins=ev.report.margins)  # fmt: skip
-
-
 class TrialPoints(eqx.Module):
     """The paper's Table 2 trials in the co-design task: `stiffness` (N/m), `speed_rpm`,
     `ise` (m^2 s), `peak_force` (N), `ok`, `violations` (list per trial, eager)."""
 
-    stiffness: Float[Array, " 4"]
-    speed_rpm: Float[Array, " 4"]
-    ise: Float[Array, " 4"]
-    peak_force: Float[Array, " 4"]
+    stiffness: Float[Array, " 4"]  # N/m, per spring
+    speed_rpm: Float[Array, " 4"]  # motor speed limit, rpm
+    ise: Float[Array, " 4"]  # m^2 s
+    peak_force: Float[Array, " 4"]  # N, interaction
     ok: Bool[Array, " 4"]
-    margins: Float[Array, "4 8"]
+    margins: Float[Array, "4 8"]  # in the order of `CONSTRAINTS`
 
 
 def paper_trials(
@@ -467,63 +373,3 @@ def paper_trials(
     ev = jax.jit(jax.vmap(one))(tr[:, 0], tr[:, 1])
     return TrialPoints(stiffness=tr[:, 0], speed_rpm=tr[:, 1], ise=ev.ise,
                        peak_force=ev.peak_force, ok=ev.ok, margins=ev.report.margins)  # fmt: skip
-
-
-def pareto_figure(front: ParetoFront, trials: TrialPoints | None = None, *, chosen=None):
-    """Figure of the front: ISE vs stiffness and peak force vs ISE (matplotlib `Figure`).
-
-    Safe designs are filled circles coloured by peak interaction force, unsafe ones grey
-    crosses, non-dominated ones ringed; the paper's trials are blue diamonds (safe) or red
-    squares (outside the envelope); `chosen` `(k N/m, ise, peak N)` a star.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    k = np.asarray(front.stiffness) / 1e3
-    J = np.asarray(front.ise)
-    F = np.asarray(front.peak_force)
-    ok = np.asarray(front.ok)
-    nd = front.nondominated
-    fig = Figure(figsize=(11, 4.2), constrained_layout=True)
-    ax1, ax2 = fig.subplots(1, 2)
-    sc = None
-    for ax, (x, y) in ((ax1, (k, J)), (ax2, (J, F))):
-        ax.scatter(x[~ok], y[~ok], marker="x", c="0.6", label="unsafe")
-        sc = ax.scatter(x[ok], y[ok], c=F[ok], cmap="viridis", s=28, label="safe")
-        ax.scatter(x[nd], y[nd], facecolors="none", edgecolors="k", s=90, label="Pareto")
-    if trials is not None:
-        tk = np.asarray(trials.stiffness) / 1e3
-        tJ, tF, tok = np.asarray(trials.ise), np.asarray(trials.peak_force), np.asarray(trials.ok)
-        notes = []
-        for i in range(tk.shape[0]):
-            lab = f"T{i + 1}: {tk[i]:.0f} N/mm, {float(trials.speed_rpm[i]):.0f} rpm"
-            lab += "" if tok[i] else " (unsafe)"
-            kw = dict(
-                marker="s" if not tok[i] else "D",
-                s=60 if not tok[i] else 40,
-                facecolors="w",
-                edgecolors="tab:red" if not tok[i] else "tab:blue",
-            )
-            ax1.scatter([tk[i]], [tJ[i]], **kw)
-            ax2.scatter([tJ[i]], [tF[i]], **kw)
-            ax1.annotate(
-                f"T{i + 1}", (tk[i], tJ[i]), fontsize=7, textcoords="offset points",
-                xytext=(6 if i % 2 else -16, -10),
-            )  # fmt: skip
-            notes.append(lab)
-        ax1.text(0.98, 0.7, "\n".join(notes), transform=ax1.transAxes, fontsize=7,
-                 ha="right", va="top")  # fmt: skip
-    if chosen is not None:
-        ck, cJ, cF = chosen
-        ax1.scatter([ck / 1e3], [cJ], marker="*", s=200, c="tab:orange", label="chosen")
-        ax2.scatter([cJ], [cF], marker="*", s=200, c="tab:orange")
-    ax1.set(xlabel="spring stiffness k per spring (N/mm)", ylabel="tracking ISE (m$^2$ s)",
-            yscale="log", title="tracking vs stiffness")  # fmt: skip
-    ax2.set(xlabel="tracking ISE (m$^2$ s)", ylabel="peak interaction force (N)", xscale="log",
-            title="safety vs tracking")  # fmt: skip
-    ax1.legend(fontsize=7)
-    if sc is not None:
-        fig.colorbar(sc, ax=ax2, label="peak interaction force (N)")
-    return fig

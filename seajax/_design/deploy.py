@@ -18,7 +18,9 @@ $$\hat x_{k|k} = \hat x_{k|k-1} + M(y_k - C\hat x_{k|k-1}),\quad
 $$\xi_{k+1} = \xi_k + \Delta t\,(C_i\hat x_{k|k} - r_k)\ \text{(frozen while } |v_k| > u_{max}),
   \hat x_{k+1|k} = A_d \hat x_{k|k} + B_d u_k .$$
 
-`discrete_closed_loop` runs it against (a) its own discrete design model ("seajax's own
+`DiscreteController` is a discrete controller of the closed-loop engine (state
+`[xhat_{k|k-1}; xi]`, sensors $y_k = C x(t_k) + v_k$); `discrete_closed_loop` runs it
+there (`simulate_closed_loop`) against (a) its own discrete design model ("seajax's own
 discrete closed loop"), (b) the continuous linear plant between samples (sample and
 hold; diffrax, or the exact recurrence at a finer rate), (c) the stepper plant in torque
 mode (diffrax). `export_json` (atomic) and `export_c_header` write it out.
@@ -26,20 +28,21 @@ mode (diffrax). `export_json` (atomic) and `export_c_header` write it out.
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import expm
 from jaxtyping import Array, Float
 
-from .._control.closed_loop import TRACKED_OUTPUT, ClosedLoopResult, Scenario
+from .._control.closed_loop import ClosedLoopResult, simulate_closed_loop
+from .._control.controller import TRACKED_OUTPUT, AbstractDiscreteController
 from .._control.lqr import LQRResult, dlqr, reference_feedforward
+from .._control.scenario import Scenario
+from .._io import atomic_write_text
 from .._params import SEAParams
 from .._plant.discretize import c2d
 from .._plant.linear import linear_model, output_matrices
@@ -71,8 +74,11 @@ def _f(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
-class DiscreteController(eqx.Module):
+class DiscreteController(AbstractDiscreteController):
     r"""A discrete LQG controller ready to deploy (module doc for the step equations).
+
+    A discrete controller of the closed-loop engine: state `[xhat (4); xi (n_i)]`, sensors
+    $y = C x + v$ (`n_v = n_y`), `step` once per `dt`.
 
     **Fields:** `dt` (s), `Ad` `(4, 4)`, `Bd` `(4, 1)` (the design model, ZOH), `C`
     `(n_y, 4)` sensors (m), `M` `(4, n_y)` measurement-update gain, `K` `(1, 4 + n_i)`
@@ -102,10 +108,25 @@ class DiscreteController(eqx.Module):
     def n_y(self) -> int:
         return self.C.shape[0]
 
+    @property
+    def n_v(self) -> int:
+        return self.C.shape[0]
+
     def initial_state(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
         """Controller state `[xhat (4), xi (n_i)]`, estimate `xhat0` (default zero)."""
         xh = jnp.zeros(4, self.Ad.dtype) if xhat0 is None else _f(xhat0)
         return jnp.concatenate([xh, jnp.zeros(self.n_i, self.Ad.dtype)])
+
+    def init(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
+        """`initial_state(xhat0)`."""
+        return self.initial_state(xhat0)
+
+    def measure(self, x, v):
+        """The sensors at a sample: $y = C x + v$, m."""
+        return self.C @ x + v
+
+    def integrator(self, c):
+        return c[4:]
 
     def step(self, state, y, r):
         """One sample: `(state, y (m), r (m)) -> (new state, u (N), v (N, before saturation))`."""
@@ -211,27 +232,9 @@ class DiscreteLoopResult(eqx.Module):
     the command before saturation `u_command` (N) and the measurements `y` (m)."""
 
     loop: ClosedLoopResult
-    xc: Float[Array, "times n_c"]
-    u_command: Float[Array, " times"]
-    y: Float[Array, "times n_y"]
-
-
-def _load(scenario, t):
-    d = jnp.zeros_like(t)
-    for dist in scenario.disturbances:
-        d = d + dist(t)
-    return d
-
-
-def _held_field(t, x, args):
-    from .._plant.stepper import stepper_field
-
-    params, u, scenario, model, include_rotor = args
-    w = jnp.stack([u, _load(scenario, t)])
-    if model == "linear":
-        lm = linear_model(params, include_rotor=include_rotor)
-        return lm.A @ x + lm.B @ w
-    return stepper_field(t, x, w, params, drive="torque")
+    xc: Float[Array, "times n_c"]  # [xhat (m, m/s), xi (m s)] before each step
+    u_command: Float[Array, " times"]  # N
+    y: Float[Array, "times n_y"]  # m
 
 
 def discrete_closed_loop(
@@ -260,8 +263,10 @@ def discrete_closed_loop(
       there).
     - `model="stepper"`: the stepper plant in torque mode between samples (diffrax).
 
-    Measurements $y_k = C x_k + v_k$ (`sensor_noise` `(n_steps+1, n_y)`, m). Returns a
-    `DiscreteLoopResult` on the samples (the last sample's `u` is computed but not applied).
+    Measurements $y_k = C x_k + v_k$ (`sensor_noise` `(n_steps+1, n_y)`, m; the
+    scenario's noise is not used). Runs `simulate_closed_loop` (`"design"` is its exact
+    path with one sub-step). Returns a `DiscreteLoopResult` on the samples (the last
+    sample's `u` is computed but not applied).
     """
     if model not in ("design", "linear", "stepper"):
         raise ValueError(f"`model` must be 'design', 'linear' or 'stepper'; got {model!r}")
@@ -271,70 +276,17 @@ def discrete_closed_loop(
         raise ValueError(f"`n_steps` must be a positive int; got {n_steps!r}")
     if not isinstance(substeps, int | np.integer) or substeps < 1:
         raise ValueError(f"`substeps` must be a positive int; got {substeps!r}")
-    from .._plant.simulate import integrate
-    from .._plant.stepper import stepper_initial_state, stepper_mechanical
-
-    dt = controller.dt
-    ts = jnp.arange(n_steps + 1) * dt
-    ny = controller.n_y
-    V = jnp.zeros((n_steps + 1, ny), ts.dtype) if sensor_noise is None else _f(sensor_noise)
-    if V.shape != (n_steps + 1, ny):
-        raise ValueError(f"`sensor_noise` must have shape ({n_steps + 1}, {ny}); got {V.shape}")
-    r = jax.vmap(scenario.reference)(ts)
-    d = jax.vmap(lambda t: _load(scenario, t))(ts)
-    lm = linear_model(params, include_rotor=include_rotor)
-    if model == "stepper":
-        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
-        mech = lambda z: stepper_mechanical(z, params)  # noqa: E731
-    else:
-        z0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
-        mech = lambda z: z  # noqa: E731
-    if model == "design":
-        Ad_p, Bd_p, _ = c2d(lm.A, lm.B, dt)
-    elif method == "exact" and model == "linear":
-        Adf, Bdf, _ = c2d(lm.A, lm.B, dt / substeps)
-    elif method == "exact":
+    if model == "stepper" and method == "exact":
         raise ValueError("`method='exact'` needs model='linear' or 'design'")
-
-    def advance(z, u, k):
-        t0 = ts[k]
-        if model == "design":
-            return Ad_p @ z + Bd_p @ jnp.stack([u, d[k]])
-        if method == "exact":
-
-            def sub(zz, j):
-                tj = t0 + j * dt / substeps
-                return Adf @ zz + Bdf @ jnp.stack([u, _load(scenario, tj)]), None
-
-            z1, _ = jax.lax.scan(sub, z, jnp.arange(substeps))
-            return z1
-        seg = jnp.stack([t0, t0 + dt])
-        return integrate(_held_field, z, seg, (params, u, scenario, model, include_rotor),
-                         rtol=rtol, atol=atol)[-1]  # fmt: skip
-
-    def body(carry, k):
-        z, xc = carry
-        y = controller.C @ mech(z) + V[k]
-        xc_n, u, v = controller.step(xc, y, r[k])
-        z_n = advance(z, u, k)
-        return (z_n, xc_n), (z, xc, u, v, y)
-
-    xc0 = controller.initial_state()
-    (zN, xcN), (Z, XC, U, Vc, Y) = jax.lax.scan(body, (z0, xc0), jnp.arange(n_steps))
-    yN = controller.C @ mech(zN) + V[n_steps]
-    _, uN, vN = controller.step(xcN, yN, r[n_steps])
-    Z = jnp.concatenate([Z, zN[None]])
-    XC = jnp.concatenate([XC, xcN[None]])
-    U = jnp.concatenate([U, uN[None]])
-    Vc = jnp.concatenate([Vc, vN[None]])
-    Y = jnp.concatenate([Y, yN[None]])
-    X = jax.vmap(mech)(Z)
-    defl = X[:, 0] - X[:, 2]
-    loop = ClosedLoopResult(
-        ts=ts, x=X, xi=XC[:, 4:], u=U, r=r, d=d, deflection=defl,
-        interaction_force=4 * params.k * defl + 2 * params.c1 * (X[:, 1] - X[:, 3]), state=Z,
+    if model == "design":
+        model, method, substeps = "linear", "exact", 1
+    res = simulate_closed_loop(
+        params, controller, dataclasses.replace(scenario, noise=None),
+        jnp.arange(n_steps + 1) * controller.dt, model=model, method=method,
+        substeps=int(substeps), include_rotor=include_rotor, x0=x0, sensor_noise=sensor_noise,
+        rtol=rtol, atol=atol,
     )  # fmt: skip
-    return DiscreteLoopResult(loop=loop, xc=XC, u_command=Vc, y=Y)
+    return DiscreteLoopResult(loop=res, xc=res.xc, u_command=res.u_command, y=res.measured)
 
 
 # --------------------------------------------------------------------------------------
@@ -400,28 +352,11 @@ def controller_from_dict(data: dict) -> DiscreteController:
     )  # fmt: skip
 
 
-def _atomic_write(path: Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def export_json(controller: DiscreteController, path, *, metadata: dict | None = None) -> Path:
     """Write the controller as JSON atomically (temporary file in the same folder, fsync,
     `os.replace`), so a reader never sees a half-written file. Returns the path."""
     text = json.dumps(controller_to_dict(controller, metadata=metadata), indent=2)
-    return _atomic_write(Path(path), text + "\n")
+    return atomic_write_text(Path(path), text + "\n")
 
 
 def load_json(path) -> DiscreteController:
@@ -558,4 +493,4 @@ static inline double {p}_step({p}_state *s, const double y[{P}_NY], double r)
 
 def export_c_header(controller: DiscreteController, path, *, prefix: str = "SEAJAX") -> Path:
     """Write `c_header(controller, prefix=prefix)` atomically to `path`; returns the path."""
-    return _atomic_write(Path(path), c_header(controller, prefix=prefix))
+    return atomic_write_text(Path(path), c_header(controller, prefix=prefix))

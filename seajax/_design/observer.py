@@ -13,12 +13,15 @@ and the LQG controller combines it with the LQ(I) state feedback of `sea_lqr`
 $$\dot{\hat x} = A\hat x + B_u u + L(y - C\hat x),\quad
   u = \mathrm{sat}(-K_x\hat x - K_i\xi + k_r r),\quad \dot\xi = C_i\hat x - r .$$
 
-`lqg_closed_loop` evaluates it on the linear plant (exact first-order-hold recurrence or
-diffrax) and on the nonlinear stepper plant in torque mode (through the one diffrax
-adapter, `seajax._plant.simulate.integrate`).
+`LQGController` is a controller of the closed-loop engine (state `c = [xi; xhat]`,
+sensors $y = Cx + v$); `lqg_closed_loop` runs it there (`simulate_closed_loop`: the exact
+first-order-hold recurrence or diffrax on the linear plant, diffrax on the nonlinear
+stepper plant in torque mode).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax
@@ -26,7 +29,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Complex, Float
 
-from .._control.closed_loop import ClosedLoopResult, Scenario, StateFeedback, sea_lqr
+from .._control.closed_loop import ClosedLoopResult, simulate_closed_loop
+from .._control.controller import (
+    AbstractContinuousController,
+    ControllerMatrices,
+    StateFeedback,
+    sea_lqr,
+)
 from .._control.riccati import (
     RiccatiSolution,
     _check_finite,
@@ -35,11 +44,10 @@ from .._control.riccati import (
     care,
     dare,
 )
+from .._control.scenario import Scenario
+from .._control.structure import is_hurwitz
 from .._params import SEAParams
-from .._plant.discretize import lsim
 from .._plant.linear import linear_model, output_matrices
-from .._plant.signals import SampledInput
-from .safety import _hurwitz
 
 __all__ = [
     "LQEResult",
@@ -136,12 +144,12 @@ def _check(A, G, C, QN, RN, NN=None, *, throw=False):
 
 
 def lqe(
-    A: Float[Array, "n_x n_x"],
-    G: Float[Array, "n_x n_w"],
-    C: Float[Array, "n_y n_x"],
-    QN: Float[Array, "n_w n_w"],
-    RN: Float[Array, "n_y n_y"],
-    NN: Float[Array, "n_w n_y"] | None = None,
+    A: Float[Array, "n_x n_x"],  # continuous plant, x' = A x + B u + G w
+    G: Float[Array, "n_x n_w"],  # process-noise input
+    C: Float[Array, "n_y n_x"],  # sensors, y = C x + v
+    QN: Float[Array, "n_w n_w"],  # intensity of w
+    RN: Float[Array, "n_y n_y"],  # intensity of v
+    NN: Float[Array, "n_w n_y"] | None = None,  # cross intensity of w and v
     *,
     newton_steps: int = 3,
     throw: bool = True,
@@ -167,9 +175,9 @@ def lqe(
     A, G, C, QN, RN, NN = _check(A, G, C, QN, RN, NN, throw=throw)
     S = None if NN is None else G @ NN
     sol = care(A.T, C.T, G @ QN @ G.T, RN, S, newton_steps=newton_steps, throw=False)
-    # the error dynamics `A - L C` certified directly (Lyapunov test, `_hurwitz`)
+    # the error dynamics `A - L C` certified directly (Lyapunov test, `is_hurwitz`)
     A_err = A - sol.K.T @ C
-    sol = eqx.tree_at(lambda s: s.stable, sol, _hurwitz(A_err) & jnp.all(jnp.isfinite(A_err)))
+    sol = eqx.tree_at(lambda s: s.stable, sol, is_hurwitz(A_err) & jnp.all(jnp.isfinite(A_err)))
     if throw:
         sol = _raise_if_failed(sol, "lqe")
     L = sol.K.T  # from the checked solution: under jit every output carries the check
@@ -177,11 +185,11 @@ def lqe(
 
 
 def dlqe(
-    A: Float[Array, "n_x n_x"],
-    G: Float[Array, "n_x n_w"],
-    C: Float[Array, "n_y n_x"],
-    QN: Float[Array, "n_w n_w"],
-    RN: Float[Array, "n_y n_y"],
+    A: Float[Array, "n_x n_x"],  # discrete plant, x[k+1] = A x[k] + B u[k] + G w[k]
+    G: Float[Array, "n_x n_w"],  # process-noise input
+    C: Float[Array, "n_y n_x"],  # sensors, y[k] = C x[k] + v[k]
+    QN: Float[Array, "n_w n_w"],  # covariance of w[k]
+    RN: Float[Array, "n_y n_y"],  # covariance of v[k]
     *,
     throw: bool = True,
 ) -> LQEResult:
@@ -234,8 +242,11 @@ def _raise_if_failed(sol: RiccatiSolution, name: str) -> RiccatiSolution:
     return sol
 
 
-class LQGController(eqx.Module):
+class LQGController(AbstractContinuousController):
     r"""Observer-based LQ(I) controller (module doc): state feedback on the estimate.
+
+    A controller of the closed-loop engine: state `c = [xi (n_i); xhat (4)]`, sensors
+    $y = C x + v$ (`n_v = n_y`), the observer driven by the applied (saturated) force.
 
     **Fields:** `feedback` (`StateFeedback`: `K`, `k_r`, `C_int`), `A` `(4, 4)` and `B_u`
     `(4, 1)` the observer's design model, `C` `(n_y, 4)` the sensors, `L` `(4, n_y)` the
@@ -243,10 +254,10 @@ class LQGController(eqx.Module):
     """
 
     feedback: StateFeedback
-    A: Float[Array, "4 4"]
-    B_u: Float[Array, "4 1"]
-    C: Float[Array, "n_y 4"]
-    L: Float[Array, "4 n_y"]
+    A: Float[Array, "4 4"]  # the observer's model, `linear_model(...).A`
+    B_u: Float[Array, "4 1"]  # its control column, 1/kg
+    C: Float[Array, "n_y 4"]  # sensors, y = C x
+    L: Float[Array, "4 n_y"]  # Kalman gain
     estimator: LQEResult | None = None
 
     @property
@@ -257,6 +268,10 @@ class LQGController(eqx.Module):
     def n_i(self) -> int:
         return self.feedback.n_i
 
+    @property
+    def n_v(self) -> int:
+        return self.C.shape[0]
+
     def command(self, xhat, xi, r):
         """Force command before saturation, N: $-K[\\hat x; \\xi] + k_r r$."""
         return self.feedback(xhat, xi, r)
@@ -264,6 +279,43 @@ class LQGController(eqx.Module):
     def observer_rhs(self, xhat, u, y):
         r"""$\dot{\hat x} = A\hat x + B_u u + L(y - C\hat x)$."""
         return self.A @ xhat + self.B_u @ u + self.L @ (y - self.C @ xhat)
+
+    def init(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
+        """The state `[xi = 0; xhat0]` (estimate `xhat0`, m and m/s; default zero)."""
+        xh0 = jnp.zeros(4, self.A.dtype) if xhat0 is None else _f(xhat0)
+        if xh0.shape != (4,):
+            raise ValueError(f"`xhat0` must have shape (4,); got {xh0.shape}")
+        return jnp.concatenate([jnp.zeros(self.n_i, self.A.dtype), xh0])
+
+    def measure(self, x, v):
+        return self.C @ x + v
+
+    def integrator(self, c):
+        return c[: self.n_i]
+
+    def output(self, c, y, r):
+        return self.command(c[self.n_i :], c[: self.n_i], r)
+
+    def dynamics(self, c, y, r, u):
+        xh = c[self.n_i :]
+        return jnp.concatenate([self.feedback.C_int @ xh - r, self.observer_rhs(xh, u, y)])
+
+    def linear(self) -> ControllerMatrices:
+        fb, ni, ny = self.feedback, self.n_i, self.n_v
+        Kx, Ki = fb.K[:, :4], fb.K[:, 4:]
+        kr = fb.k_r[:, None]
+        dt = self.A.dtype
+        Z = lambda r, c: jnp.zeros((r, c), dt)  # noqa: E731
+        Ac = jnp.block([
+            [Z(ni, ni), fb.C_int],
+            [-self.B_u @ Ki, self.A - self.B_u @ Kx - self.L @ self.C],
+        ])  # fmt: skip
+        return ControllerMatrices(
+            A=Ac, B_y=jnp.concatenate([Z(ni, ny), self.L]),
+            B_r=jnp.concatenate([-jnp.ones((ni, 1), dt), self.B_u @ kr]),
+            C=jnp.concatenate([-Ki, -Kx], axis=1), D_y=Z(1, ny), D_r=kr,
+            C_y=self.C, D_v=jnp.eye(ny, dtype=dt),
+        )  # fmt: skip
 
 
 def sea_lqg(
@@ -311,24 +363,9 @@ def lqg_matrices(
     r"""Linear closed loop of plant `(A, B_u, B_d)` and `ctrl`: $\dot s = A_{cl}s + B_w w$.
 
     State $s = [x; \xi; \hat x]$ (4 + n_i + 4), inputs $w = [r, F_{load}, v]$ ($v$ the
-    `n_y` sensor noise samples, m). No saturation.
+    `n_y` sensor noise samples, m). No saturation: `ctrl.linear().close(A, B_u, B_d)`.
     """
-    n, ni, ny = 4, ctrl.n_i, ctrl.C.shape[0]
-    K = ctrl.feedback.K
-    Kx, Ki = K[:, :n], K[:, n:]
-    kr = ctrl.feedback.k_r[:, None]
-    Ci = ctrl.feedback.C_int
-    dt = A.dtype
-    Z = lambda r, c: jnp.zeros((r, c), dt)  # noqa: E731
-    Acl = jnp.block([
-        [A, -B_u @ Ki, -B_u @ Kx],
-        [Z(ni, n), Z(ni, ni), Ci],
-        [ctrl.L @ ctrl.C, -ctrl.B_u @ Ki, ctrl.A - ctrl.B_u @ Kx - ctrl.L @ ctrl.C],
-    ])  # fmt: skip
-    br = jnp.concatenate([B_u @ kr, -jnp.ones((ni, 1), dt), ctrl.B_u @ kr], axis=0)
-    bd = jnp.concatenate([B_d, Z(ni + n, 1)], axis=0)
-    bv = jnp.concatenate([Z(n + ni, ny), ctrl.L], axis=0)
-    return Acl, jnp.concatenate([br, bd, bv], axis=1)
+    return ctrl.linear().close(A, B_u, B_d)
 
 
 class LQGClosedLoopResult(eqx.Module):
@@ -347,48 +384,19 @@ class LQGClosedLoopResult(eqx.Module):
         return self.xhat - self.loop.x
 
 
-def _sat(u, limit):
-    return u if limit is None else jnp.clip(u, -limit, limit)
-
-
-def _lqg_linear_field(t, s, args):
-    A, B, ctrl, sig, limit = args
-    n, ni = 4, ctrl.n_i
-    w = sig(t)
-    x, xi, xh = s[:n], s[n : n + ni], s[n + ni :]
-    u = _sat(ctrl.command(xh, xi, w[0]), limit)
-    y = ctrl.C @ x + w[2:]
-    dx = A @ x + B @ jnp.concatenate([u, w[1:2]])
-    return jnp.concatenate([dx, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
-
-
-def _lqg_stepper_field(t, s, args):
-    from .._plant.stepper import stepper_field, stepper_mechanical
-
-    params, ctrl, sig, limit = args
-    ni = ctrl.n_i
-    w = sig(t)
-    z, xi, xh = s[:7], s[7 : 7 + ni], s[7 + ni :]
-    mech = stepper_mechanical(z, params)
-    u = _sat(ctrl.command(xh, xi, w[0]), limit)
-    y = ctrl.C @ mech + w[2:]
-    dz = stepper_field(t, z, jnp.concatenate([u, w[1:2]]), params, drive="torque")
-    return jnp.concatenate([dz, ctrl.feedback.C_int @ xh - w[0], ctrl.observer_rhs(xh, u, y)])
-
-
 def lqg_closed_loop(
     params: SEAParams,
     controller: LQGController,
-    scenario: Scenario,
-    ts: Float[Array, " times"],
+    scenario: Scenario,  # its noise is not used: `sensor_noise`
+    ts: Float[Array, " times"],  # s
     *,
-    model: str = "linear",
-    method: str = "auto",
-    force_limit: float | str | None = None,
-    include_rotor: bool = True,
+    model: str = "linear",  # or "stepper"
+    method: str = "auto",  # "exact", "diffrax"
+    force_limit: float | str | None = None,  # N, "stall"; None: "stall" on the stepper
+    include_rotor: bool = True,  # the torque-mode linearisation
     x0: Float[Array, " n_state"] | None = None,
-    xhat0: Float[Array, " 4"] | None = None,
-    sensor_noise: Float[Array, "times n_y"] | None = None,
+    xhat0: Float[Array, " 4"] | None = None,  # m, m/s
+    sensor_noise: Float[Array, "times n_y"] | None = None,  # m
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_steps: int = 200_000,
@@ -401,83 +409,19 @@ def lqg_closed_loop(
     samples `(len(ts), n_y)` in m added to the measurements (linearly interpolated).
     The scenario's state noise is not used (the LQG sees only its sensors). On the
     stepper the force limit defaults to the stall force. `include_rotor`: the linear
-    plant's model (default `True`, the torque-mode linearisation).
+    plant's model (default `True`, the torque-mode linearisation). Runs
+    `simulate_closed_loop`.
 
     **Returns:** `LQGClosedLoopResult`.
     """
-    if model not in ("linear", "stepper"):
-        raise ValueError(f"`model` must be 'linear' or 'stepper'; got {model!r}")
-    if method not in ("auto", "exact", "diffrax"):
-        raise ValueError(f"`method` must be 'auto', 'exact' or 'diffrax'; got {method!r}")
-    ts = _f(ts)
-    if ts.ndim != 1 or ts.shape[0] < 2:
-        raise ValueError(f"`ts` must be a 1-D array of at least 2 times; got shape {ts.shape}")
     if model == "stepper" and force_limit is None:
         force_limit = "stall"
-    if isinstance(force_limit, str):
-        if force_limit != "stall":
-            raise ValueError(
-                f"`force_limit` must be a number, 'stall' or None; got {force_limit!r}"
-            )
-        from .._plant.stepper import stall_force
-
-        limit = stall_force(params)
-    else:
-        limit = None if force_limit is None else _f(force_limit)
-    if method == "auto":
-        method = "exact" if (model == "linear" and limit is None) else "diffrax"
-    if method == "exact" and (model != "linear" or limit is not None):
-        raise ValueError(
-            "`method='exact'` needs model='linear' and force_limit=None; got "
-            f"model={model!r}, force_limit={force_limit!r}"
-        )
-    ny, ni = controller.C.shape[0], controller.n_i
-    W = scenario.sample(ts)[:, :2]
-    V = jnp.zeros((ts.shape[0], ny), ts.dtype) if sensor_noise is None else _f(sensor_noise)
-    if V.shape != (ts.shape[0], ny):
-        raise ValueError(f"`sensor_noise` must have shape ({ts.shape[0]}, {ny}); got {V.shape}")
-    W = jnp.concatenate([W, V], axis=1)
-    xh0 = jnp.zeros(4, ts.dtype) if xhat0 is None else _f(xhat0)
-    if xh0.shape != (4,):
-        raise ValueError(f"`xhat0` must have shape (4,); got {xh0.shape}")
-    sig = SampledInput(ts, W, hold="foh")
-    from .._plant.simulate import integrate
-
-    if model == "linear":
-        lm = linear_model(params, include_rotor=include_rotor)
-        x0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
-        if x0.shape != (4,):
-            raise ValueError(f"`x0` must have shape (4,) for model='linear'; got {x0.shape}")
-        s0 = jnp.concatenate([x0, jnp.zeros(ni, ts.dtype), xh0])
-        if method == "exact":
-            Acl, Bw = lqg_matrices(lm.A, lm.B_control, lm.B_disturbance, controller)
-            S = lsim(Acl, Bw, W, ts[1] - ts[0], x0=s0, hold="foh")
-        else:
-            S = integrate(_lqg_linear_field, s0, ts, (lm.A, lm.B, controller, sig, limit),
-                          rtol=rtol, atol=atol, max_steps=max_steps)  # fmt: skip
-        X = S[:, :4]
-        state = X
-    else:
-        from .._plant.stepper import stepper_initial_state, stepper_mechanical
-
-        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
-        if z0.shape != (7,):
-            raise ValueError(f"`x0` must have shape (7,) for model='stepper'; got {z0.shape}")
-        s0 = jnp.concatenate([z0, jnp.zeros(ni, ts.dtype), xh0])
-        S = integrate(_lqg_stepper_field, s0, ts, (params, controller, sig, limit),
-                      rtol=rtol, atol=atol, max_steps=max_steps)  # fmt: skip
-        state = S[:, :7]
-        X = stepper_mechanical(state, params)
-    nx = S.shape[1] - 4 - ni
-    XI = S[:, nx : nx + ni]
-    XH = S[:, nx + ni :]
-    ucmd = jax.vmap(controller.command)(XH, XI, W[:, 0])[:, 0]
-    u = _sat(ucmd, limit)
-    defl = X[:, 0] - X[:, 2]
-    loop = ClosedLoopResult(
-        ts=ts, x=X, xi=XI, u=u, r=W[:, 0], d=W[:, 1], deflection=defl,
-        interaction_force=4 * params.k * defl + 2 * params.c1 * (X[:, 1] - X[:, 3]),
-        state=state,
+    res = simulate_closed_loop(
+        params, controller, dataclasses.replace(scenario, noise=None), ts, model=model,
+        method=method, force_limit=force_limit, include_rotor=include_rotor, x0=x0,
+        c0=controller.init(xhat0), sensor_noise=sensor_noise, rtol=rtol, atol=atol,
+        max_steps=max_steps,
     )  # fmt: skip
-    Y = X @ controller.C.T + V
-    return LQGClosedLoopResult(loop=loop, xhat=XH, u_command=ucmd, y=Y)
+    return LQGClosedLoopResult(
+        loop=res, xhat=res.xc[:, controller.n_i :], u_command=res.u_command, y=res.measured
+    )

@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
+from .._control.structure import is_hurwitz
 from .._params import SEAParams
 from .._plant.stepper import stall_force
 
@@ -311,7 +312,7 @@ def safety_report(
         st_margin = jnp.asarray(jnp.inf, x.dtype)
     else:
         A_cl, b_r, c_y = closed_loop
-        stable = _hurwitz(A_cl)
+        stable = is_hurwitz(A_cl)
         bw = bandwidth(A_cl, b_r, c_y)
         bw_margin = jnp.minimum(bw / limits.min_bandwidth - 1.0, 1.0 - bw / limits.max_bandwidth)
         bw_margin = jnp.where(jnp.isfinite(bw), bw_margin, -1.0)
@@ -331,23 +332,6 @@ def safety_report(
         peak_speed=speed, peak_command=peak_u, peak_voltage=volts, bandwidth=bw,
         stable=stable, margins=margins, limits=limits,
     )  # fmt: skip
-
-
-def _hurwitz(A):
-    """`True` iff `A` is Hurwitz: $A^T P + PA = -I$ has a positive definite solution $P$."""
-    from .._control.riccati import solve_continuous_lyapunov
-
-    n = A.shape[0]
-    P = solve_continuous_lyapunov(A.T, -jnp.eye(n, dtype=A.dtype), linsolve="lapack")
-    P = 0.5 * (P + P.T)
-    ok = jnp.all(jnp.isfinite(P))
-    # positive definite by Sylvester (leading minors via unpivoted elimination)
-    M = jnp.where(ok, P, jnp.eye(n, dtype=A.dtype))
-    for _ in range(n):
-        piv = M[0, 0]
-        ok = ok & (piv > 0)
-        M = M[1:, 1:] - jnp.outer(M[1:, 0], M[0, 1:]) / jnp.where(piv == 0, 1.0, piv)
-    return ok
 
 
 def safety_penalty(

@@ -5,34 +5,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import expm
 from jaxtyping import Array, Float
 
+from .._linalg.expm import balance, hold_blocks
+
 __all__ = ["c2d", "lsim", "balance"]
-
-
-def balance(A: Float[Array, "n n"], n_iter: int = 8) -> Float[Array, " n"]:
-    """Osborne balancing: powers of two `d` such that `diag(d)^-1 A diag(d)` has even row
-    and column norms (an exact similarity, so any `d` is correct; no gradient flows
-    through it). Badly scaled matrices - gains near 1e8 beside unit entries, metres beside
-    integrator states - otherwise push `expm` past its squarings and it returns NaN."""
-    A = jax.lax.stop_gradient(A)
-    n = A.shape[0]
-    off = A * (1 - jnp.eye(n, dtype=A.dtype))
-
-    def body(_, d):
-        M = off * d[None, :] / d[:, None]
-        c = jnp.sqrt(jnp.sum(M**2, axis=0))
-        r = jnp.sqrt(jnp.sum(M**2, axis=1))
-        f = jnp.where((c > 0) & (r > 0), jnp.sqrt(r / jnp.where(c > 0, c, 1.0)), 1.0)
-        return d * jnp.exp2(jnp.round(jnp.log2(f)))
-
-    return jax.lax.fori_loop(0, n_iter, body, jnp.ones(n, A.dtype))
-
-
-def _expm_balanced(M):
-    d = balance(M)
-    return expm(M * d[None, :] / d[:, None]) * d[:, None] / d[None, :]
 
 
 def _check_ab(A, B):
@@ -56,25 +33,13 @@ def c2d(
       `(Ad, B0, B1)`.
 
     Both come from one matrix exponential of a block matrix (Van Loan), balanced first
-    (`balance`), so they are exact up to `expm`'s rounding and differentiable in `A`, `B`
-    and `dt`.
+    (`seajax._linalg.expm.hold_blocks`, also the kernel of the exact closed-loop costs),
+    so they are exact up to `expm`'s rounding and differentiable in `A`, `B` and `dt`.
     """
     A, B = _check_ab(A, B)
     if method not in ("zoh", "foh"):
         raise ValueError(f"`method` must be 'zoh' or 'foh'; got {method!r}")
-    n, m = B.shape
-    dt = jnp.asarray(dt, dtype=A.dtype)
-    if method == "zoh":
-        M = jnp.zeros((n + m, n + m), A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
-        E = _expm_balanced(M * dt)
-        return E[:n, :n], E[:n, n:], jnp.zeros_like(B)
-    # FOH: [[A, B, 0], [0, 0, I/dt], [0, 0, 0]] * dt
-    M = jnp.zeros((n + 2 * m, n + 2 * m), A.dtype)
-    M = M.at[:n, :n].set(A * dt).at[:n, n : n + m].set(B * dt)
-    M = M.at[n : n + m, n + m :].set(jnp.eye(m, dtype=A.dtype))
-    E = _expm_balanced(M)
-    Ad, G1, G2 = E[:n, :n], E[:n, n : n + m], E[:n, n + m :]
-    return Ad, G1 - G2, G2
+    return hold_blocks(A, B, jnp.asarray(dt, dtype=A.dtype), method)
 
 
 def lsim(

@@ -1,16 +1,16 @@
-r"""Long runs: progress reporting, checkpoints and resume, losing no finished work.
+r"""Checkpoints and progress reporting for long runs, losing no finished work.
 
-A long swarm run is cut into compiled chunks (`pso_run` of `chunk` iterations each);
-between chunks the progress is reported and the state written to disk. Running the
-chunks gives the same numbers, bit for bit, as one uninterrupted `pso` call with the same
-key, so a resumed run equals a run that never stopped. Gradient refinement does the same
-(`seajax.refine_resumable`, `refine_lqr(checkpoint=...)`: the optimizer's loop state,
-optax state included).
+A long run is cut into compiled chunks (`seajax.pso_resumable`: `pso_run` of `chunk`
+iterations each; `seajax.refine_resumable`: the optimizer's loop state, optax state
+included); between chunks the progress is reported and the state written to disk.
+Running the chunks gives the same numbers, bit for bit, as one uninterrupted run, so a
+resumed run equals a run that never stopped.
 
 Checkpoints are `.npz` files of the state's array leaves (no pickle): `save_checkpoint`
-writes to a temporary file in the same folder and `os.replace`s it over the target, so a
-crash mid-write leaves the previous checkpoint intact. `load_checkpoint` needs a template
-of the same structure (e.g. a fresh `pso_init`), as orbax does.
+writes them with `seajax._io.atomic_write_bytes` (a temporary file in the same folder,
+renamed over the target), so a crash mid-write leaves the previous checkpoint intact.
+`load_checkpoint` needs a template of the same structure (e.g. a fresh `pso_init`), as
+orbax does.
 
 A checkpoint also stores a record of the run that wrote it (`run=`, JSON: the key's
 data, the box, every option that changes the trajectory); `pso_resumable` and
@@ -19,16 +19,17 @@ data, the box, every option that changes the trajectory); `pso_resumable` and
 recorded: functions cannot be hashed reliably. A file that is empty, truncated, not an
 `.npz` archive, fails its CRC, holds pickled (object) arrays or unexpected or missing
 entries raises `CheckpointError` (a `ValueError`) naming the file; nothing is ever
-unpickled.
+unpickled. This module knows nothing of swarms or optimizers: the drivers (`pso.py`,
+`refine.py`) build their run records and templates.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import re
 import sys
-import tempfile
 import zipfile
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -37,23 +38,18 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
-from jaxtyping import Array, Float, PRNGKeyArray
 
-from .pso import (
-    PSOResult,
-    _check_count,
-    _check_options,
-    _check_run_options,
-    pso_init,
-    pso_run,
-)
+from .._io import atomic_write_bytes
+from .checks import describe
 
 __all__ = [
     "save_checkpoint",
     "load_checkpoint",
-    "pso_resumable",
     "ProgressBar",
     "CheckpointError",
+    "corrupt_checkpoint",
+    "progress_reporter",
+    "key_record",
 ]
 
 _RUN = "run"  # the npz entry holding the run record (JSON, as uint8 bytes)
@@ -70,7 +66,8 @@ class CheckpointError(ValueError):
     """
 
 
-def _is_typed_key(x) -> bool:
+def is_typed_key(x) -> bool:
+    """Whether `x` is a typed JAX PRNG key array (`jax.random.key`), not a raw `uint32` one."""
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
@@ -82,7 +79,7 @@ def _jsonable(x):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, tuple | list):
         return [_jsonable(v) for v in x]
-    if _is_typed_key(x):
+    if is_typed_key(x):
         return {"typed_key": str(jr.key_impl(x)), "data": np.asarray(jr.key_data(x)).tolist()}
     if isinstance(x, np.bool_):
         return bool(x)
@@ -106,7 +103,7 @@ def save_checkpoint(
     leaves = jax.tree_util.tree_leaves(tree)
     arrays = {}
     for i, leaf in enumerate(leaves):
-        if _is_typed_key(leaf):
+        if is_typed_key(leaf):
             arrays[f"key_{i}"] = np.asarray(jr.key_data(leaf))
         else:
             a = np.asarray(leaf)
@@ -119,23 +116,13 @@ def save_checkpoint(
     if run is not None:
         text = json.dumps(_jsonable(run), sort_keys=True)
         arrays[_RUN] = np.frombuffer(text.encode("utf-8"), dtype=np.uint8)
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    atomic_write_bytes(os.fspath(path), buffer.getvalue())
 
 
-def _corrupt(path: str, why: str) -> CheckpointError:
+def corrupt_checkpoint(path: str, why: str) -> CheckpointError:
+    """The `CheckpointError` for a file at `path` that cannot be used, and why."""
     return CheckpointError(
         f"checkpoint `{path}` is corrupt or not a seajax checkpoint: {why}. Delete it (or "
         "pass another `checkpoint` path) to start afresh"
@@ -147,14 +134,14 @@ def _read_npz(path: str) -> tuple[dict[str, np.ndarray], dict | None]:
     with open(path, "rb") as f:  # FileNotFoundError / PermissionError pass through
         head = f.read(4)
     if not head:
-        raise _corrupt(path, "the file is empty")
+        raise corrupt_checkpoint(path, "the file is empty")
     if head not in _ZIP_MAGIC:  # never hand non-archives to np.load (its pickle path)
-        raise _corrupt(path, "it is not an .npz archive (truncated, or another format)")
+        raise corrupt_checkpoint(path, "it is not an .npz archive (truncated, or another format)")
     try:
         with zipfile.ZipFile(path) as z:  # CRC of every member: catches flipped bytes
             bad = z.testzip()
         if bad is not None:
-            raise _corrupt(path, f"member {bad!r} fails its CRC check")
+            raise corrupt_checkpoint(path, f"member {bad!r} fails its CRC check")
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
     except CheckpointError:
@@ -165,7 +152,7 @@ def _read_npz(path: str) -> tuple[dict[str, np.ndarray], dict | None]:
             why = "it holds pickled (object) arrays, which are never loaded"
         else:
             why = f"{type(e).__name__}: {text}" if text else type(e).__name__
-        raise _corrupt(path, f"unreadable archive ({why})") from None
+        raise corrupt_checkpoint(path, f"unreadable archive ({why})") from None
     run = None
     if _RUN in arrays:
         raw = arrays.pop(_RUN)
@@ -176,16 +163,16 @@ def _read_npz(path: str) -> tuple[dict[str, np.ndarray], dict | None]:
             if not isinstance(run, dict):
                 raise ValueError("not a JSON object")
         except (ValueError, UnicodeDecodeError) as e:
-            raise _corrupt(path, f"its run record is unreadable ({e})") from None
+            raise corrupt_checkpoint(path, f"its run record is unreadable ({e})") from None
     odd = sorted(n for n in arrays if not _LEAF.match(n))
     if odd:
-        raise _corrupt(path, f"unexpected entries {odd}")
+        raise corrupt_checkpoint(path, f"unexpected entries {odd}")
     index = {int(_LEAF.match(n).group(2)): n for n in arrays}
     if len(index) != len(arrays):
-        raise _corrupt(path, "duplicate leaf numbers")
+        raise corrupt_checkpoint(path, "duplicate leaf numbers")
     missing = [f"leaf_{i}" for i in range(max(index, default=-1) + 1) if i not in index]
     if missing:
-        raise _corrupt(path, f"arrays {missing} are missing")
+        raise corrupt_checkpoint(path, f"arrays {missing} are missing")
     return {index[i]: arrays[index[i]] for i in sorted(index)}, run
 
 
@@ -263,7 +250,7 @@ def load_checkpoint(
     for name, leaf in zip(names, leaves):
         a = arrays[name]
         if name.startswith("key_"):
-            if not _is_typed_key(leaf):
+            if not is_typed_key(leaf):
                 raise CheckpointError(
                     f"checkpoint `{path}`: leaf {name} is a typed key; the template's is not"
                 )
@@ -275,7 +262,7 @@ def load_checkpoint(
                 )
             out.append(jr.wrap_key_data(jnp.asarray(a), impl=jr.key_impl(leaf)))
             continue
-        if _is_typed_key(leaf):
+        if is_typed_key(leaf):
             raise CheckpointError(
                 f"checkpoint `{path}`: leaf {name} is a plain array; the template's is a typed key"
             )
@@ -307,139 +294,26 @@ class ProgressBar:
         self.stream.flush()
 
 
-def _pso_run_record(key, lower, upper, *, n_particles, n_iters, w, c1, c2, bounds,
-                    velocity_clamp, vectorized) -> dict:  # fmt: skip
-    """What defines a `pso_resumable` run (everything that changes its trajectory)."""
-    typed = _is_typed_key(key)
+def progress_reporter(
+    progress: bool | Callable[[int, float], None], total: int, *, label: str
+) -> Callable[[int, float], None] | None:
+    """`progress=True`: a `ProgressBar` on stderr; a callable: itself; `False`: none."""
+    if progress is True:
+        return ProgressBar(total, label=label)
+    if not progress:
+        return None
+    if not callable(progress):
+        raise TypeError(
+            f"`progress` must be True, False or a callable (done, best); got {describe(progress)}"
+        )
+    return progress
+
+
+def key_record(key) -> dict:
+    """A PRNG key as a run record holds it (typed or raw, its implementation and data)."""
+    typed = is_typed_key(key)
     return {
-        "kind": "pso_resumable",
-        "format": 1,
-        "key": {
-            "typed": typed,
-            "impl": str(jr.key_impl(key)) if typed else "raw",
-            "data": np.asarray(jr.key_data(key) if typed else key).tolist(),
-        },
-        "n_dims": int(lower.shape[0]),
-        "dtype": str(lower.dtype),
-        "lower": lower,
-        "upper": upper,
-        "n_particles": int(n_particles),
-        "n_iters": int(n_iters),
-        "w": w,
-        "c1": c1,
-        "c2": c2,
-        "bounds": bounds,
-        "velocity_clamp": velocity_clamp,
-        "vectorized": bool(vectorized),
+        "typed": typed,
+        "impl": str(jr.key_impl(key)) if typed else "raw",
+        "data": np.asarray(jr.key_data(key) if typed else key).tolist(),
     }
-
-
-def pso_resumable(
-    fitness: Callable,
-    lower: Float[Array, " n_dims"],
-    upper: Float[Array, " n_dims"],
-    *,
-    key: PRNGKeyArray,
-    n_particles: int = 10,
-    n_iters: int = 1000,
-    chunk: int = 100,
-    checkpoint: str | os.PathLike | None = None,
-    progress: bool | Callable[[int, float], None] = False,
-    stop_after: int | None = None,
-    w: Any = 0.7,
-    c1: Any = 1.5,
-    c2: Any = 1.5,
-    bounds: str = "periodic",
-    velocity_clamp: tuple[Any, Any] | None = None,
-    vectorized: bool = False,
-    batch_size: int | None = None,
-) -> PSOResult:
-    """`pso` in chunks of `chunk` iterations, with progress and checkpoint/resume.
-
-    If `checkpoint` names an existing file (from an earlier, interrupted call with the same
-    arguments), the run resumes from it; after every chunk the state and the history so
-    far are saved there. The result equals `pso(...)` with the same `key` bit for bit.
-
-    The checkpoint records what defines the run: the key's data, the box (`lower`,
-    `upper`, their dimension and dtype), `n_particles`, `n_iters`, `w`, `c1`, `c2`,
-    `bounds`, `velocity_clamp` and `vectorized`. Resuming with any of them changed raises
-    `ValueError` naming the file and each mismatching field with its old and new value
-    (so a checkpoint of another run is never resumed by mistake). `chunk`, `batch_size`,
-    `progress` and `stop_after` may change between sessions: they do not change the
-    numbers. The `fitness` function itself is **not** recorded (a function cannot be
-    hashed reliably: closures, jitted wrappers and bound methods of equal behaviour
-    differ by identity): resuming with another fitness is not detected.
-
-    **Arguments:** as `pso`, plus `chunk` (iterations per compiled chunk), `checkpoint`
-    (a path or `None`), `progress` (`True` for a `ProgressBar` on stderr, or a callable
-    `(iterations_done, best_fitness) -> None`), `stop_after` (a positive int: stop,
-    checkpointed, after this many iterations in total: simulates an interruption, or
-    splits a run over sessions).
-
-    **Returns:** a `PSOResult`; after `stop_after` it holds the partial run
-    (`n_iterations < n_iters`, history NaN past it).
-
-    **Raises:** as `pso` for bad arguments; `ValueError` if the checkpoint belongs to
-    another run (or records none); `CheckpointError` if it is corrupt or truncated.
-    """
-    _check_count("chunk", chunk)
-    _check_count("n_iters", n_iters)
-    _check_count("stop_after", stop_after, allow_none=True)
-    _check_options(n_particles, bounds, velocity_clamp, 1)
-    _check_run_options(
-        fitness, w=w, c1=c1, c2=c2, w_schedule=None, tol=None, vectorized=vectorized,
-        batch_size=batch_size,
-    )  # fmt: skip
-    state = pso_init(lower, upper, key=key, n_particles=n_particles, velocity_clamp=velocity_clamp)
-    history = jnp.full((n_iters,), jnp.nan, state.best_fitness.dtype)
-    template = (state, history)
-    run = None
-    if checkpoint is not None:
-        run = _pso_run_record(
-            key, state.lower, state.upper, n_particles=n_particles, n_iters=n_iters, w=w,
-            c1=c1, c2=c2, bounds=bounds, velocity_clamp=velocity_clamp, vectorized=vectorized,
-        )  # fmt: skip
-        if os.path.exists(checkpoint):
-            state, history = load_checkpoint(checkpoint, template, run=run)
-            _check_resumed_state(os.fspath(checkpoint), state, template[0], n_iters)
-    report = ProgressBar(n_iters) if progress is True else (progress or None)
-    limit = n_iters if stop_after is None else min(n_iters, int(stop_after))
-    opts = dict(
-        w=w, c1=c1, c2=c2, bounds=bounds, velocity_clamp=velocity_clamp,
-        vectorized=vectorized, batch_size=batch_size,
-    )  # fmt: skip
-    done = int(state.iteration)
-    while done < limit:
-        steps = min(chunk, limit - done)
-        state, h, _ = pso_run(fitness, state, steps, **opts)
-        history = jax.lax.dynamic_update_slice(history, h, (done,))
-        done += steps
-        if checkpoint is not None:
-            save_checkpoint(checkpoint, (state, history), run=run)
-        if report is not None:
-            report(done, float(state.best_fitness))
-    return PSOResult(
-        best_position=state.best_position,
-        best_fitness=state.best_fitness,
-        history=history,
-        n_evaluations=state.n_evaluations,
-        n_iterations=state.iteration,
-        stopped_early=jnp.asarray(False),
-        ok=jnp.isfinite(state.best_fitness),
-        state=state,
-    )
-
-
-def _check_resumed_state(path: str, state, fresh, n_iters: int) -> None:
-    """A loaded swarm consistent with its run record (else the file was altered)."""
-    it, nev = int(state.iteration), int(state.n_evaluations)
-    n_particles = fresh.position.shape[0]
-    problems = []
-    if not 0 <= it <= n_iters:
-        problems.append(f"iteration {it} outside [0, n_iters={n_iters}]")
-    if nev != it * n_particles:
-        problems.append(f"n_evaluations {nev} != iteration {it} x {n_particles} particles")
-    if not (np.array_equal(state.lower, fresh.lower) and np.array_equal(state.upper, fresh.upper)):
-        problems.append("its stored box differs from its run record")
-    if problems:
-        raise _corrupt(path, "inconsistent swarm state: " + "; ".join(problems))

@@ -9,6 +9,8 @@ $\log_{10}$ (positive, and scale-free: `K` depends on ratios of weights).
 The whole loop is one compiled `lax.while_loop` of optimizer steps, stopped when the
 cost changes by less than `tol` (relative) for `patience` steps, the gradient is below
 `gtol`, or after `max_steps`. The best point seen is returned (Adam is not monotone).
+With a checkpoint, progress or `stop_after`, the same loop runs in compiled chunks, with
+the same result bit for bit (`seajax.refine_resumable` is the same function).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ import numpy as np
 import optax
 from jaxtyping import Array, Bool, Float, Int
 
+from .checkpoint import corrupt_checkpoint, load_checkpoint, progress_reporter, save_checkpoint
+from .checks import check_count
 from .task import LQRTask
 
 __all__ = ["RefineResult", "refine", "refine_resumable", "refine_lqr"]
@@ -101,10 +105,8 @@ def _refine_loop(
     limit = max_steps if limit is None else limit
 
     def ls_count(state):
-        try:
-            return jnp.asarray(optax.tree_utils.tree_get(state, "num_linesearch_steps"), i32)
-        except Exception:  # optimizers without a line search
-            return jnp.zeros((), i32)
+        n = optax.tree_utils.tree_get(state, "num_linesearch_steps")  # None: no line search
+        return jnp.zeros((), i32) if n is None else jnp.asarray(n, i32)
 
     def cond(c):
         return (c.i < limit) & ~_stopped(c, gtol, patience)
@@ -151,10 +153,8 @@ def _check_refine_args(x0, max_steps, patience, lower, upper):
     x0 = jnp.asarray(x0, dtype=jnp.result_type(float))
     if x0.ndim != 1:
         raise ValueError(f"`x0` must be a 1-D array; got shape {x0.shape}")
-    if not isinstance(max_steps, int | np.integer) or max_steps < 1:
-        raise ValueError(f"`max_steps` must be a positive int; got {max_steps!r}")
-    if not isinstance(patience, int | np.integer) or patience < 1:
-        raise ValueError(f"`patience` must be a positive int; got {patience!r}")
+    check_count("max_steps", max_steps)
+    check_count("patience", patience)
     if (lower is None) != (upper is None):
         raise ValueError("`lower` and `upper` must be given together; got only one of them")
     if lower is not None:
@@ -174,6 +174,10 @@ def refine(
     patience: int = 5,
     lower: Float[Array, " n"] | None = None,
     upper: Float[Array, " n"] | None = None,
+    chunk: int = 50,
+    checkpoint: str | os.PathLike | None = None,
+    progress: bool | Callable[[int, float], None] = False,
+    stop_after: int | None = None,
 ) -> RefineResult:
     r"""Minimise a differentiable scalar `cost(x)` from `x0` with an optax optimizer.
 
@@ -187,45 +191,14 @@ def refine(
       $|f_{k+1} - f_k| \le tol\,|f_{k+1}|$ in `patience` consecutive steps;
       `gtol`: stop when $\|\nabla f\|_2 \le gtol$.
     - `lower`, `upper`: optional box, enforced by projection after each step.
-
-    **Returns:** a `RefineResult` (best point, its cost, the cost history, step and
-    evaluation counts).
-    """
-    x0, lower, upper = _check_refine_args(x0, max_steps, patience, lower, upper)
-    optimizer = optax.adam(0.05) if optimizer is None else optimizer
-    carry = _refine_loop(
-        cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience), lower, upper
-    )
-    return _refine_result(carry, x0, float(gtol), int(patience))
-
-
-def refine_resumable(
-    cost: Callable[[Array], Array],
-    x0: Float[Array, " n"],
-    *,
-    optimizer: optax.GradientTransformation | None = None,
-    max_steps: int = 200,
-    tol: float = 1e-9,
-    gtol: float = 0.0,
-    patience: int = 5,
-    lower: Float[Array, " n"] | None = None,
-    upper: Float[Array, " n"] | None = None,
-    chunk: int = 50,
-    checkpoint: str | os.PathLike | None = None,
-    progress: bool | Callable[[int, float], None] = False,
-    stop_after: int | None = None,
-) -> RefineResult:
-    """`refine` in compiled chunks of `chunk` steps, with progress and checkpoint/resume.
-
-    The loop state (point, gradient, optimizer state, best point, stall count, history)
-    is saved to `checkpoint` after every chunk (`save_checkpoint`: atomic, no pickle); if
-    the file exists when called, the run resumes from it. A resumed run gives the same
-    result as `refine` with the same arguments, bit for bit (tested).
-
-    **Arguments:** as `refine`, plus `chunk`, `checkpoint` (a path or `None`), `progress`
-    (`True` for a `ProgressBar` on stderr, or a callable `(steps_done, best_cost)`),
-    `stop_after` (stop, checkpointed, after this many steps in total: an interruption,
-    or a run split over sessions).
+    - `checkpoint` (a path), `progress` (`True` for a `ProgressBar` on stderr, or a
+      callable `(steps_done, best_cost)`), `stop_after` (stop, checkpointed, after this
+      many steps in total: an interruption, or a run split over sessions): with any of
+      them the loop runs in compiled chunks of `chunk` steps; the loop state (point,
+      gradient, optimizer state, best point, stall count, history) is saved to
+      `checkpoint` after every chunk (`save_checkpoint`: atomic, no pickle) and, if the
+      file exists when called, the run resumes from it. The result is the same, bit for
+      bit, as one uninterrupted loop.
 
     The checkpoint records what defines the run: `x0`, `max_steps`, `tol`, `gtol`,
     `patience`, the box (`lower`, `upper`) and the dtype; resuming with any of them changed
@@ -236,44 +209,49 @@ def refine_resumable(
     (e.g. Adam vs L-BFGS), another cost or learning rate not at all. A corrupt or
     truncated checkpoint raises `seajax.CheckpointError` naming the file.
 
-    **Returns:** a `RefineResult`; after `stop_after`, the partial run.
+    **Returns:** a `RefineResult` (best point, its cost, the cost history, step and
+    evaluation counts); after `stop_after`, the partial run.
     """
-    from .checkpoint import ProgressBar, _corrupt, load_checkpoint, save_checkpoint
-    from .pso import _check_count
-
     x0, lower, upper = _check_refine_args(x0, max_steps, patience, lower, upper)
-    _check_count("chunk", chunk)
-    _check_count("stop_after", stop_after, allow_none=True)
+    check_count("chunk", chunk)
+    check_count("stop_after", stop_after, allow_none=True)
     optimizer = optax.adam(0.05) if optimizer is None else optimizer
-    args = (cost, x0, optimizer, int(max_steps), float(tol), float(gtol), int(patience))
-    carry = _refine_start(cost, x0, optimizer, int(max_steps))  # also the checkpoint template
+    max_steps, tol, gtol, patience = int(max_steps), float(tol), float(gtol), int(patience)
+    loop = (cost, x0, optimizer, max_steps, tol, gtol, patience, lower, upper)
+    if checkpoint is None and not progress and stop_after is None:
+        return _refine_result(_refine_loop(*loop), x0, gtol, patience)
+    carry = _refine_start(cost, x0, optimizer, max_steps)  # also the checkpoint template
     run = None
     if checkpoint is not None:
         run = {
             "kind": "refine_resumable", "format": 1, "x0": np.asarray(x0).tolist(),
-            "dtype": str(x0.dtype), "max_steps": int(max_steps), "tol": float(tol),
-            "gtol": float(gtol), "patience": int(patience),
+            "dtype": str(x0.dtype), "max_steps": max_steps, "tol": tol, "gtol": gtol,
+            "patience": patience,
             "lower": None if lower is None else np.asarray(lower).tolist(),
             "upper": None if upper is None else np.asarray(upper).tolist(),
         }  # fmt: skip
         if os.path.exists(checkpoint):
             carry = load_checkpoint(checkpoint, carry, run=run)
-            if not 0 <= int(carry.i) <= int(max_steps):
-                raise _corrupt(
+            if not 0 <= int(carry.i) <= max_steps:
+                raise corrupt_checkpoint(
                     os.fspath(checkpoint),
                     f"inconsistent refinement state: step {int(carry.i)} outside "
-                    f"[0, max_steps={int(max_steps)}]",
+                    f"[0, max_steps={max_steps}]",
                 )
-    report = ProgressBar(max_steps, label="refine") if progress is True else (progress or None)
+    report = progress_reporter(progress, max_steps, label="refine")
     limit = max_steps if stop_after is None else min(max_steps, int(stop_after))
     while int(carry.i) < limit and not bool(_stopped(carry, gtol, patience)):
         target = jnp.asarray(min(int(carry.i) + chunk, limit), jnp.int32)
-        carry = _refine_loop(*args, lower, upper, carry=carry, limit=target)
+        carry = _refine_loop(*loop, carry=carry, limit=target)
         if checkpoint is not None:
             save_checkpoint(checkpoint, carry, run=run)
         if report is not None:
             report(int(carry.i), float(carry.best_f))
-    return _refine_result(carry, x0, float(gtol), int(patience))
+    return _refine_result(carry, x0, gtol, patience)
+
+
+refine_resumable = refine
+"""`refine` with a checkpoint, progress or `stop_after`: the same function, the name kept."""
 
 
 class _LogCost(eqx.Module):
@@ -325,10 +303,9 @@ def refine_lqr(
         raise ValueError(f"`p0` must have shape ({task.n_dims},); got {p0.shape}")
     x0 = jnp.log10(p0) if task.parametrisation == "paper" else p0
     fn = _LogCost(task=task, path=cost)
-    kw = dict(optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol, patience=patience)
-    if checkpoint is None and not progress:
-        res = refine(fn, x0, **kw)
-    else:
-        res = refine_resumable(fn, x0, checkpoint=checkpoint, progress=progress, chunk=chunk, **kw)
+    res = refine(
+        fn, x0, optimizer=optimizer, max_steps=max_steps, tol=tol, gtol=gtol, patience=patience,
+        chunk=chunk, checkpoint=checkpoint, progress=progress,
+    )  # fmt: skip
     p = 10.0**res.x if task.parametrisation == "paper" else res.x
     return p, res

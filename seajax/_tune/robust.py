@@ -20,6 +20,7 @@ import jax.random as jr
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from .._params import SEAParams
+from .options import PSOOptions
 from .pso import pso
 from .task import LQRTask, pso_lqr_task
 
@@ -121,6 +122,8 @@ def tune_robust(
     as one of its initial particles (so it is never worse on its own objective). Both are
     then scored on `n_holdout` new patients.
     """
+    if mode not in ("mean", "worst"):
+        raise ValueError(f"`mode` must be 'mean' or 'worst'; got {mode!r}")
     params = SEAParams() if params is None else params
     k_train, k_hold, k_pso = jr.split(key, 3)
     train = patient_tasks(sample_patients(k_train, n_train, body_mass=body_mass,
@@ -129,22 +132,20 @@ def tune_robust(
                                          forearm_fraction=forearm_fraction), params)
     nominal = pso_lqr_task(params, parametrisation="log_diag")
     lo, hi = nominal.bounds
-    res_nom = pso(lambda P: nominal.fitness_batch(P), lo, hi, key=k_pso,
-                  n_particles=n_particles, n_iters=n_iters, vectorized=True)
+    options = PSOOptions(n_particles=n_particles, n_iters=n_iters, vectorized=True)
+    res_nom = pso(lambda P: nominal.fitness_batch(P), lo, hi, key=k_pso, options=options)
 
     def robust_fit(P):
         costs = jax.vmap(lambda t: t.fitness_batch(P))(train)  # (patients, particles)
         return jnp.mean(costs, 0) if mode == "mean" else jnp.max(costs, 0)
 
-    if mode not in ("mean", "worst"):
-        raise ValueError(f"`mode` must be 'mean' or 'worst'; got {mode!r}")
     # the robust swarm starts with the nominal optimum among its particles, so the robust
     # result is never worse than nominal tuning on the robust (training) objective
     k_init, k_pso2 = jr.split(k_pso)
     init = jr.uniform(k_init, (n_particles, lo.shape[0]), minval=lo, maxval=hi, dtype=lo.dtype)
     init = init.at[0].set(res_nom.best_position)
-    res_rob = pso(robust_fit, lo, hi, key=k_pso2, n_particles=n_particles, n_iters=n_iters,
-                  vectorized=True, init_position=init)
+    res_rob = pso(robust_fit, lo, hi, key=k_pso2, options=options, init_position=init)
+
     @jax.jit
     def score(P, tasks):  # (2, n_dims) particles -> (patients, 2) costs, the fast path
         return jax.vmap(lambda t: t.fitness_batch(P))(tasks)

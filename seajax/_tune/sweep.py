@@ -27,17 +27,10 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from .pso import (
-    PSOResult,
-    _check_callable,
-    _check_count,
-    _check_flag,
-    _check_key,
-    _check_options,
-    _check_run_options,
-    evaluate_swarm,
-    pso,
-)
+from .checks import check_callable, check_count, check_flag, check_key
+from .options import PSOOptions, resolve_options
+from .pso import PSOResult, pso
+from .swarm import evaluate_swarm, pad_rows
 
 __all__ = ["batched_fitness", "evaluate_points", "pso_sweep", "device_mesh"]
 
@@ -67,9 +60,9 @@ class batched_fitness(eqx.Module):
     mesh: Any = eqx.field(static=True, default=None)
 
     def __check_init__(self):
-        _check_callable("fitness", self.fitness)
-        _check_flag("vectorized", self.vectorized)
-        _check_count("batch_size", self.batch_size, allow_none=True)
+        check_callable("fitness", self.fitness)
+        check_flag("vectorized", self.vectorized)
+        check_count("batch_size", self.batch_size, allow_none=True)
 
     def __call__(self, X: Float[Array, "particles n_dims"]) -> Float[Array, " particles"]:
         X = jnp.asarray(X)
@@ -83,9 +76,6 @@ class batched_fitness(eqx.Module):
         )
         if mesh is None or mesh.size == 1:
             return local(X)
-        n, nd = X.shape[0], mesh.size
-        pad = (-n) % nd
-        Xp = jnp.concatenate([X, jnp.repeat(X[-1:], pad, axis=0)], axis=0) if pad else X
         name = mesh.axis_names[0]
         f = jax.shard_map(
             local,
@@ -94,7 +84,7 @@ class batched_fitness(eqx.Module):
             out_specs=PartitionSpec(name),
             check_vma=False,
         )
-        return f(Xp)[:n]
+        return f(pad_rows(X, mesh.size))[: X.shape[0]]
 
 
 @eqx.filter_jit
@@ -126,41 +116,32 @@ def pso_sweep(
     key: PRNGKeyArray,
     n_seeds: int,
     seed_batch_size: int | None = None,
-    n_particles: int = 10,
-    n_iters: int = 1000,
-    w: Any = 0.7,
-    c1: Any = 1.5,
-    c2: Any = 1.5,
-    bounds: str = "periodic",
-    velocity_clamp: tuple[Any, Any] | None = None,
-    vectorized: bool = False,
+    options: PSOOptions | None = None,
+    args: Any = None,
+    **option_keywords: Any,
 ) -> PSOResult:
     """`n_seeds` independent swarms in one compiled call: a `PSOResult` with a leading seed axis.
 
     Seed `i` uses `jax.random.split(key, n_seeds)[i]`, so its result equals
-    `pso(..., key=split(key, n_seeds)[i])` (same arithmetic, batched). Seeds are vmapped
-    in chunks of `seed_batch_size` (`lax.map`; `None`: all at once), bounding memory.
-    `ok` has the seed axis too: `False` for a seed whose swarm saw no finite fitness.
+    `pso(..., key=split(key, n_seeds)[i])` with the same `options` and `args` (same
+    arithmetic, batched). Seeds are vmapped in chunks of `seed_batch_size` (`lax.map`;
+    `None`: all at once), bounding memory. `ok` has the seed axis too: `False` for a seed
+    whose swarm saw no finite fitness.
+
+    **Arguments:** as `pso` (`options`, or its fields as keywords; every seed starts from
+    the same `init_position` if one is given), plus `n_seeds` and `seed_batch_size`.
 
     **Raises:** as `pso`; `ValueError` naming `n_seeds` or `seed_batch_size` unless a
     positive int (`seed_batch_size` may be `None`).
     """
-    _check_key(key)
-    _check_count("n_seeds", n_seeds)
-    _check_count("seed_batch_size", seed_batch_size, allow_none=True)
-    _check_count("n_iters", n_iters)
-    _check_options(n_particles, bounds, velocity_clamp, 1)
-    _check_run_options(
-        fitness, w=w, c1=c1, c2=c2, w_schedule=None, tol=None, vectorized=vectorized,
-        batch_size=None,
-    )  # fmt: skip
+    options = resolve_options(options, option_keywords, where="pso_sweep")
+    check_key(key)
+    check_count("n_seeds", n_seeds)
+    check_count("seed_batch_size", seed_batch_size, allow_none=True)
     keys = jr.split(key, n_seeds)
 
     def one(k):
-        return pso(
-            fitness, lower, upper, key=k, n_particles=n_particles, n_iters=n_iters, w=w,
-            c1=c1, c2=c2, bounds=bounds, velocity_clamp=velocity_clamp, vectorized=vectorized,
-        )  # fmt: skip
+        return pso(fitness, lower, upper, key=k, options=options, args=args)
 
     return _sweep(one, keys, seed_batch_size)
 

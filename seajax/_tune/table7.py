@@ -33,17 +33,17 @@ import jax.random as jr
 import numpy as np
 from jaxtyping import PRNGKeyArray
 
-from .._control.closed_loop import (
+from .._control.closed_loop import closed_loop
+from .._control.controller import sea_lqr
+from .._control.measures import cost_measures, weighted_sum
+from .._control.scenario import (
     ForearmLoad,
     Scenario,
     SensorNoise,
     StepLoad,
     StepReference,
     StrokeReference,
-    closed_loop,
-    sea_lqr,
 )
-from .._control.measures import cost_measures, weighted_sum
 from .._params import SEAParams
 from .pso import pso
 from .task import bryson_log_weights, pso_lqr_task
@@ -58,7 +58,8 @@ PAPER_TABLE7 = {"LQR": {"ISE": 1539.6, "weighted sum": 352.79},
 def default_scenarios(*, key: PRNGKeyArray | None = None) -> dict[str, Scenario]:
     """The disturbance scenarios of the control issue, each with a 20 mm set point.
 
-    - `"forearm"`: the benchmark: forearm load while the elbow sweeps 30 -> 150 deg in 1 s.
+    - `"forearm"`: the benchmark: forearm load while the elbow sweeps 30 -> 150 deg in 1 s
+      (the forearm mass of the simulated `SEAParams`).
     - `"step load"`: a 10 N step load on the output at 0.5 s.
     - `"sensor noise"`: the forearm scenario with white noise on the measured state
       (0.05 mm on positions, 5 mm/s on velocities).

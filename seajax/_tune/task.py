@@ -32,15 +32,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .._control.closed_loop import ForearmLoad, Scenario, StateFeedback, StepReference, closed_loop
-from .._control.exact_cost import (
-    ExoSignal,
-    care_batched,
-    exact_cost,
-    exact_cost_batched,
-    sine_signal,
-    step_signal,
-)
+from .._control.exact_cost import exact_cost, exact_cost_batched
+from .._control.exo import ExoSignal, sine_signal, step_signal
 from .._control.lqr import lqr
+from .._control.riccati import care_batched
 from .._params import SEAParams
 from .._plant.linear import linear_model
 from .._precision import warn_if_float32
@@ -48,12 +43,12 @@ from .._precision import warn_if_float32
 __all__ = ["LQRTask", "pso_lqr_task", "PARAMETRISATIONS", "bryson_log_weights"]
 
 PARAMETRISATIONS = ("paper", "log_diag")
+
+FITNESS_RESIDUAL_TOL = 1e-6
+"""The relative CARE residual up to which a design counts, in `fitness` and `fitness_batch`
+alike: the unpolished batched sign iteration's rounding floor for weights over eight
+decades is about 1e-7 (its gain then agrees with the Newton-polished one to ~1e-6)."""
 _DEG = math.pi / 180
-
-
-# "log_diag" swarms smaller than this use LAPACK inside `fitness_batch` (measured: robust
-# tuning, 20 particles x 32 patients, 43.6 s with the sweep + repair, 36.5 s with LAPACK)
-LOG_DIAG_LAPACK_BELOW = 64
 
 
 class LQRTask(eqx.Module):
@@ -65,13 +60,9 @@ class LQRTask(eqx.Module):
     $e = x_2 - r$, `signal` (`ExoSignal` of `w`), `dt` (s), `effort_weight` (s^-1 N^-2
     scaled: the `1e-9` of the task), `r_scale` (`R = r_w r_scale`), `n_samples` and
     `parametrisation` (static); `params` and `scenario` (the same job for
-    `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the inverse
-    inside `fitness_batch`'s sign iteration, `care_batched`'s option: `"auto"` (default:
-    the unpivoted sweep, and the designs it fails re-solved by `seajax.care`; for
-    `"log_diag"` swarms of fewer than `LOG_DIAG_LAPACK_BELOW` particles LAPACK's
-    pivoted LU instead, because the sweep fails about 9 % of designs whose weights span
-    that box, and a small swarm would pay the repair in most iterations), `"lapack"` or
-    `"sweep"`.
+    `seajax.closed_loop`, used by `cost_closed_loop`); `linsolve` (static) the
+    `linsolve` of `fitness_batch`'s `seajax.care_batched` (default `"auto"`: the sweep,
+    and the designs it fails re-solved by `seajax.care`; the policy is the solver's).
     """
 
     A: Float[Array, "n n"]
@@ -122,9 +113,10 @@ class LQRTask(eqx.Module):
         return jnp.diag(w[:n]), jnp.diag(w[n:]) * self.r_scale
 
     def gain(self, p: Float[Array, " n_dims"]):
-        """The LQI design of particle `p` via `seajax.lqr` (an `LQRResult`, `throw=False`)."""
+        """The LQI design of particle `p` via `seajax.lqr` (an `LQRResult`, `throw=False`,
+        `residual_tol=FITNESS_RESIDUAL_TOL`)."""
         Q, R = self.weights(p)
-        return lqr(self.A, self.B_u, Q, R, throw=False)
+        return lqr(self.A, self.B_u, Q, R, residual_tol=FITNESS_RESIDUAL_TOL, throw=False)
 
     def cost(self, K: Float[Array, "m n"]) -> Float[Array, ""]:
         """The task cost of a gain `K` (`u = -K s`), exactly (`seajax.exact_cost`)."""
@@ -160,34 +152,33 @@ class LQRTask(eqx.Module):
     def fitness_batch(self, P: Float[Array, "particles n_dims"]) -> Float[Array, " particles"]:
         """Fitness of a whole swarm `(n_particles, n_dims)` at once (`vectorized=True`).
 
-        The batched fast path: `care_batched` (inverse by `self.linsolve`, see the class) and
-        `exact_cost_batched` (plain `jnp`) with the particle axis last. Agrees with
-        `fitness` to rounding.
+        The batched fast path: `seajax.care_batched` (`self.linsolve`) and
+        `exact_cost_batched` (plain `jnp`). A design scores `+inf` here exactly where its
+        `seajax.care_batched` solution is not `ok`, with the meaning of `fitness`'s
+        `seajax.lqr(...).ok`; finite values agree with `fitness` to about 1e-5 relative
+        (the sweep's gain is not Newton-polished).
         """
         P = jnp.asarray(P, self.A.dtype)
         if P.ndim != 2 or P.shape[1] != self.n_dims:
             raise ValueError(f"`P` must have shape (n_particles, {self.n_dims}); got {P.shape}")
         n, m = self.B_u.shape
         if self.parametrisation == "paper":
-            Q = P[:, 0][None, None, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
-            R = (P[:, 1] * self.r_scale)[None, None, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
+            Q = P[:, 0, None, None] * jnp.eye(n, dtype=P.dtype)
+            R = (P[:, 1] * self.r_scale)[:, None, None] * jnp.eye(m, dtype=P.dtype)
         else:
-            w = 10.0**P.T  # (n + m, P)
-            Q = w[:n][None, :, :] * jnp.eye(n, dtype=P.dtype)[:, :, None]
-            R = (w[n:] * self.r_scale)[None, :, :] * jnp.eye(m, dtype=P.dtype)[:, :, None]
-        linsolve = self.linsolve
-        small = P.shape[0] < LOG_DIAG_LAPACK_BELOW
-        if linsolve == "auto" and self.parametrisation == "log_diag" and small:
-            # about 9 % of log-diagonal designs fail the unpivoted sweep, so a small swarm
-            # would pay the repair in most iterations: LAPACK's pivoted LU is faster here
-            linsolve = "lapack"
+            w = 10.0**P  # (P, n + m)
+            Q = w[:, :n, None] * jnp.eye(n, dtype=P.dtype)
+            R = (w[:, n:] * self.r_scale)[:, :, None] * jnp.eye(m, dtype=P.dtype)
         # no residual refinement: the fitness needs the gain only to what the sweep gives
-        _, K, status = care_batched(self.A, self.B_u, Q, R, linsolve=linsolve, refine_tol=None)
-        J = exact_cost_batched(
-            self.A, self.B_u, self.B_w, K, self.signal, dt=self.dt, n_samples=self.n_samples,
-            C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),
+        sol = care_batched(
+            self.A, self.B_u, Q, R, residual_tol=FITNESS_RESIDUAL_TOL, linsolve=self.linsolve,
+            refine_tol=None,
         )  # fmt: skip
-        return jnp.where(status["converged"] & jnp.isfinite(J), J, jnp.inf)
+        J = exact_cost_batched(
+            self.A, self.B_u, self.B_w, sol.K, self.signal, dt=self.dt,
+            n_samples=self.n_samples, C=self.C, D=self.D, R_u=self.effort_weight * jnp.eye(m),
+        )  # fmt: skip
+        return jnp.where(sol.ok & jnp.isfinite(J), J, jnp.inf)
 
 
 def pso_lqr_task(

@@ -126,7 +126,7 @@ def closed_loop_recurrence(
 
 
 def _stage_weight(C, D, K, N, H, Q_y, R_u, *, mm, tr):
-    """`M` of the stage cost $z^\top M z$: $e = [C,\ D H] z$, $u = [-K,\ N H] z$ (`mm`, `tr`:
+    r"""`M` of the stage cost $z^\top M z$: $e = [C,\ D H] z$, $u = [-K,\ N H] z$ (`mm`, `tr`:
     the product and transpose of one design or of a particle-last batch)."""
     Ce = jnp.concatenate([C, mm(D, H)], axis=1)
     Cu = jnp.concatenate([-K, mm(N, H)], axis=1)

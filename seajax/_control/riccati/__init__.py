@@ -36,8 +36,8 @@ from ._solution import all_finite as _all_finite  # noqa: F401
 from ._solution import fro as _fro  # noqa: F401
 from ._solution import riccati_failures as riccati_failures
 from ._solution import sym as _sym  # noqa: F401
-from .care import care as care
 from .batched import care_batched as care_batched
+from .care import care as care
 from .dare import dare as dare
 
 __all__ = [

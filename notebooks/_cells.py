@@ -87,9 +87,7 @@ point under the forearm load. With `Q = qI`, `R = r I` the gain depends only on 
 (paper_notes.md item 14): the swarm searches a ridge.
 """),
     ("code", """
-from seajax._tune.task import pso_lqr_task
-
-task = pso_lqr_task(params)
+task = seajax.pso_lqr_task(params)
 for q, r in [(1.0, 1.0), (1.0, 100.0), (100.0, 1.0), (3.0, 10.0), (30.0, 100.0)]:
     print(f"(q, r_w) = ({q:5.1f}, {r:5.1f})  fitness = {float(task.fitness(jnp.array([q, r]))):.5e}")
 res = seajax.pso(task.fitness_batch, *task.bounds, key=jr.PRNGKey(0), n_particles=10,
@@ -98,19 +96,34 @@ print("PSO best", np.asarray(res.best_position), "fitness %.5e" % float(res.best
       "q/r = %.3f" % float(res.best_position[0] / res.best_position[1]))
 """),
     ("code", """
-from seajax._tune.table7 import plot_fig11, table7
-
-t7 = table7(params, key=jr.PRNGKey(0), n_iters=100 if QUICK else 1000,
-            refine_steps=30 if QUICK else 200, plants=("linear",))
+t7 = seajax.table7(params, key=jr.PRNGKey(0), n_iters=100 if QUICK else 1000,
+                   refine_steps=30 if QUICK else 200, plants=("linear",), drive=False)
 for name, v in t7.tuning.items():
     print(f"{name:22s} task cost {v['fitness']:.4e}   evaluations {v['evaluations']}")
-plot_fig11(t7.traces, "linear")
+seajax.plot_fig11(t7.traces, "linear")
 """),
     ("md", """
 The tuned controllers are never worse than the default of their own search space on the
 cost they were tuned for - the paper's Table 7 shows the opposite (paper_notes.md item 15). The
 full comparison, on the stepper plant too and under every disturbance scenario, is in the
 report written by `seajax reproduce`.
+
+## 6. Tuning on the drive, inside the safety envelope
+
+Gains tuned on the linear model overspeed and saturate the real drive. The same task on
+the stepper plant (`plant="stepper"`: the gain run sampled at 1 kHz, the current loop,
+back-emf and the voltage and force limits in the loop) with the safety envelope as a
+constraint (Deb's feasibility rules, `safe=True`):
+"""),
+    ("code", """
+drive = seajax.pso_lqr_task(params, plant="stepper", parametrisation="log_diag")
+tuned = seajax.tune_on_drive(drive, key=jr.PRNGKey(0), n_particles=10 if QUICK else 20,
+                             n_iters=5 if QUICK else 60)
+print("safe on the drive:", tuned.safe, tuned.violations)
+print("task cost on the drive %.4e, peak motor speed %.0f rpm, bandwidth %.2f Hz" % (
+    tuned.cost, float(tuned.report.peak_speed) * 60 / (2 * np.pi), float(tuned.report.bandwidth)))
+bryson = drive.report(drive.design.gain(seajax.bryson_log_weights(drive.design)).K)
+print("LQR (Bryson) on the drive violates:", bryson.violations)
 """),
 ]
 
@@ -126,11 +139,8 @@ rule and from the PSO's best.
 """),
     ("code", SETUP),
     ("code", """
-from seajax._tune.refine import refine_lqr
-from seajax._tune.task import bryson_log_weights, pso_lqr_task
-
-task = pso_lqr_task(parametrisation="log_diag")   # log10 of diag(Q) and of R / 1e-6
-p0 = bryson_log_weights(task)
+task = seajax.pso_lqr_task(parametrisation="log_diag")   # log10 of diag(Q) and of R / 1e-6
+p0 = seajax.bryson_log_weights(task)
 f = jax.jit(lambda p: task.fitness(p))
 g = jax.jit(jax.grad(lambda p: task.fitness(p)))(p0)
 h = 1e-5
@@ -141,10 +151,10 @@ print("finite differences:", np.array2string(fd, precision=4))
 """),
     ("code", """
 steps = 40 if QUICK else 300
-p_b, res_b = refine_lqr(task, p0, max_steps=steps)
+p_b, res_b = seajax.refine_lqr(task, p0, max_steps=steps)
 pso_res = seajax.pso(task.fitness_batch, *task.bounds, key=jr.PRNGKey(0), n_particles=10,
                      n_iters=50 if QUICK else 500, vectorized=True)
-p_p, res_p = refine_lqr(task, pso_res.best_position, max_steps=steps)
+p_p, res_p = seajax.refine_lqr(task, pso_res.best_position, max_steps=steps)
 fig, ax = plt.subplots(figsize=(6, 3.5))
 for lab, r in [("from Bryson's rule", res_b), ("from the PSO best", res_p)]:
     hst = np.asarray(r.history); ax.semilogy(hst[np.isfinite(hst)], label=lab)
@@ -191,12 +201,10 @@ tuning over patients, and the whole design pipeline for a batch of actuators.
     ("code", SETUP),
     ("md", "## Stiffness x weights: one PSO per stiffness, all in one `vmap`"),
     ("code", """
-from seajax._tune.task import pso_lqr_task
-
 ks = jnp.linspace(10e3, 200e3, 6 if QUICK else 24)           # N/m per spring (10-200 N/mm)
 
 def tuned_cost(k, key):
-    task = pso_lqr_task(seajax.SEAParams(k=k), parametrisation="log_diag")
+    task = seajax.pso_lqr_task(seajax.SEAParams(k=k), parametrisation="log_diag")
     r = seajax.pso(task.fitness_batch, *task.bounds, key=key, n_particles=10,
                    n_iters=30 if QUICK else 200, vectorized=True)
     return r.best_fitness, r.best_position
@@ -215,16 +223,23 @@ tr = seajax.motion_trials(seajax.SEAParams(), trials=grid, n_samples=51, duratio
 for (k, s), st in zip(grid, np.asarray(tr.final_stroke)):
     print(f"k = {k / 1e3:5.0f} N/mm, {s:5.0f} rpm -> stroke at 0.5 s {1e3 * st:6.2f} mm")
 """),
-    ("md", "## Robust tuning over patients (body mass 40-120 kg, slow movements)"),
-    ("code", """
-from seajax._tune.robust import tune_robust
+    ("md", """
+## Robust tuning over patients, on the drive
 
-rob = tune_robust(key=jr.PRNGKey(1), mode="worst", n_train=4 if QUICK else 32,
-                  n_holdout=4 if QUICK else 32, n_particles=10,
-                  n_iters=20 if QUICK else 100)
+Patients change the dynamics: the forearm's inertia, passive stiffness and damping on the
+output plate, a spastic catch (`seajax.Patient`, `seajax.sample_patients`; sources in
+`docs/patients.md`). Nominal: tuned for the paper's patient; robust: for the worst case
+over a training batch; both scored on held-out patients.
+"""),
+    ("code", """
+rob = seajax.tune_robust(key=jr.PRNGKey(1), mode="worst", n_train=3 if QUICK else 12,
+                         n_holdout=3 if QUICK else 16, n_particles=6 if QUICK else 16,
+                         n_iters=3 if QUICK else 30)
 hn, hr = np.asarray(rob.holdout_nominal), np.asarray(rob.holdout_robust)
-print("held-out patients: nominal tuning mean %.3e worst %.3e" % (hn.mean(), hn.max()))
-print("                   robust tuning  mean %.3e worst %.3e" % (hr.mean(), hr.max()))
+print("held-out patients: nominal mean %.3e worst %.3e, safe for %d of %d" % (
+    hn.mean(), hn.max(), int(np.sum(rob.holdout_safe_nominal)), hn.size))
+print("                   robust  mean %.3e worst %.3e, safe for %d of %d" % (
+    hr.mean(), hr.max(), int(np.sum(rob.holdout_safe_robust)), hr.size))
 """),
     ("md", """
 ## The whole pipeline for a batch of designs
@@ -234,14 +249,12 @@ LQR -> PSO -> evaluation for one `SEAParams`; `jax.vmap` batches it. Below: a ba
 designs in one compiled call against the same designs one by one.
 """),
     ("code", """
-from seajax._tune.pipeline import design_pipeline
-
 n = 8 if QUICK else 64
 designs = jax.vmap(lambda k, m: seajax.SEAParams(k=k, m1=m))(
     jnp.linspace(20e3, 150e3, n), jnp.linspace(0.15, 0.3, n))
 keys = jr.split(jr.PRNGKey(2), n)
-run = jax.jit(jax.vmap(lambda p, key: design_pipeline(p, key=key, n_iters=20 if QUICK else 100)))
-one = jax.jit(lambda p, key: design_pipeline(p, key=key, n_iters=20 if QUICK else 100))
+run = jax.jit(jax.vmap(lambda p, key: seajax.design_pipeline(p, key=key, n_iters=20 if QUICK else 100)))
+one = jax.jit(lambda p, key: seajax.design_pipeline(p, key=key, n_iters=20 if QUICK else 100))
 jax.block_until_ready(run(designs, keys))
 jax.block_until_ready(one(jax.tree_util.tree_map(lambda x: x[0], designs), keys[0]))
 t0 = time.perf_counter(); out = jax.block_until_ready(run(designs, keys)); t_batch = time.perf_counter() - t0

@@ -29,6 +29,8 @@ from ._plant.simulate import integrate as integrate
 from ._plant.stepper import stall_force as stall_force
 from ._plant.stepper import stepper_initial_state as stepper_initial_state
 from ._plant.stepper import stepper_mechanical as stepper_mechanical
+from ._plant.patient import Patient as Patient
+from ._plant.patient import sample_patients as sample_patients
 from ._plant.trials import MotionTrials as MotionTrials
 from ._plant.trials import motion_trials as motion_trials
 
@@ -40,6 +42,7 @@ from ._control.controller import AbstractContinuousController as AbstractContinu
 from ._control.controller import AbstractController as AbstractController
 from ._control.controller import AbstractDiscreteController as AbstractDiscreteController
 from ._control.controller import ControllerMatrices as ControllerMatrices
+from ._control.controller import SampledStateFeedback as SampledStateFeedback
 from ._control.controller import StateFeedback as StateFeedback
 from ._control.controller import closed_loop_matrices as closed_loop_matrices
 from ._control.controller import sea_lqr as sea_lqr
@@ -120,8 +123,22 @@ from ._tune.sweep import device_mesh as device_mesh
 from ._tune.sweep import evaluate_points as evaluate_points
 from ._tune.sweep import pso_sweep as pso_sweep
 from ._tune.task import LQRTask as LQRTask
+from ._tune.task import StepperTask as StepperTask
 from ._tune.task import bryson_log_weights as bryson_log_weights
 from ._tune.task import pso_lqr_task as pso_lqr_task
+from ._tune.constraints import feasibility_fitness as feasibility_fitness
+from ._tune.constraints import decode_feasibility as decode_feasibility
+from ._tune.safe import DriveTuning as DriveTuning
+from ._tune.safe import SafetyWarning as SafetyWarning
+from ._tune.safe import safe_default as safe_default
+from ._tune.safe import tune_on_drive as tune_on_drive
+from ._tune.robust import RobustResult as RobustResult
+from ._tune.robust import tune_robust as tune_robust
+from ._tune.table7 import Table7 as Table7
+from ._tune.table7 import default_scenarios as default_scenarios
+from ._tune.table7 import plot_fig11 as plot_fig11
+from ._tune.table7 import table7 as table7
+from ._tune.pipeline import design_pipeline as design_pipeline
 
 # --- identification: `seajax.ident` is a subpackage, imported on first use
 # (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
@@ -157,6 +174,7 @@ from ._design.observer import lqe as lqe
 from ._design.observer import lqg_closed_loop as lqg_closed_loop
 from ._design.observer import lqg_matrices as lqg_matrices
 from ._design.observer import sea_lqg as sea_lqg
+from ._design.safety import CONSTRAINTS as CONSTRAINTS
 from ._design.safety import SafeDesign as SafeDesign
 from ._design.safety import SafetyLimits as SafetyLimits
 from ._design.safety import SafetyReport as SafetyReport

@@ -132,6 +132,40 @@ def test_identify_command_and_its_errors(tmp_path, capsys):
     assert rc == 2 and "`models` must be a non-empty subset" in capsys.readouterr().err
 
 
+STEPPER_KEYS = {"K", "Q", "R", "safe", "violations", "stepper_ise", "bryson_stepper_ise",
+                "peak_interaction_force_N", "max_motor_speed_rpm", "force_limit_N",
+                "evaluations", "run_s"}
+
+
+def test_tune_on_the_stepper_safe(tmp_path, capsys):
+    """`seajax tune --plant stepper --safe --json`: the JSON keys, a safe controller, its
+    envelope numbers consistent with the verdict."""
+    cfg = tmp_path / "small.toml"
+    cfg.write_text("[pso]\nn_particles = 20\nn_iters = 8\n")
+    out = tmp_path / "tune.json"
+    rc = cli.main(["tune", "--config", str(cfg), "--plant", "stepper", "--safe",
+                   "--json", str(out)])
+    res = json.loads(out.read_text())
+    assert STEPPER_KEYS <= set(res)
+    assert rc == (0 if res["safe"] else 1)
+    text = capsys.readouterr()
+    assert "stepper ISE" in text.out
+    if res["safe"]:
+        assert res["violations"] == []
+        assert res["peak_interaction_force_N"] <= 160.0
+        assert res["max_motor_speed_rpm"] <= 600.0 + 1e-9
+    else:
+        assert "OUTSIDE the safety envelope" in text.err
+    assert len(res["K"]) == 1 and len(res["K"][0]) == 5
+    assert res["evaluations"] == 20 * 8
+    assert res["force_limit_N"] == pytest.approx(125.5, rel=1e-3)
+
+
+def test_tune_safe_needs_the_stepper(capsys):
+    assert cli.main(["tune", "--preset", "paper", "--safe"]) == 2
+    assert "--safe needs --plant stepper" in capsys.readouterr().err
+
+
 def test_tune_command(tmp_path, capsys):
     cfg = tmp_path / "small.toml"
     cfg.write_text("[pso]\nn_particles = 6\nn_iters = 30\n")

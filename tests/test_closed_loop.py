@@ -193,7 +193,7 @@ def test_closed_loop_argument_errors(lqi):
     sc = Scenario()
     with pytest.raises(ValueError, match="`model` must be 'linear' or 'stepper'"):
         closed_loop(P, lqi, sc, TS, model="rigid")
-    with pytest.raises(ValueError, match="`method` must be 'auto', 'exact' or 'diffrax'"):
+    with pytest.raises(ValueError, match="`method` must be 'auto', 'exact', 'diffrax' or 'rk4'"):
         closed_loop(P, lqi, sc, TS, method="euler")
     with pytest.raises(ValueError, match="`ts` must be a 1-D array of at least 2 times"):
         closed_loop(P, lqi, sc, jnp.array([0.0]), method="exact")

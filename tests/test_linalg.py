@@ -212,3 +212,22 @@ def test_stein_quadratic_batched_matches_single_and_stability_test():
     for c, want in ((shift + 0.5, True), (shift - 0.5, False)):
         Ac = jnp.asarray(A - c * np.eye(4))
         assert bool(is_stable(Ac, discrete=False, linsolve="auto")) == want
+
+
+def test_sincos_against_numpy_and_plain_jnp():
+    """The vectorisable sine/cosine: a few ulp of NumPy's over the stepper's range of
+    electrical angles, exact quadrant picks at the multiples of pi/2, and the plain-jnp
+    switch gives jnp.sin/jnp.cos."""
+    from seajax._linalg import config
+    from seajax._linalg.trig import sincos
+
+    x = np.concatenate([np.linspace(-2e4, 2e4, 400_001), np.arange(-8, 9) * np.pi / 2,
+                        [0.0, 1e-300, -1e-12, np.pi / 4]])
+    s, c = jax.jit(sincos)(jnp.asarray(x))
+    tol = 4e-16 * (1 + np.abs(x) / 1e4)  # the angle's own rounding grows with |x|
+    assert np.all(np.abs(np.asarray(s) - np.sin(x)) <= tol)
+    assert np.all(np.abs(np.asarray(c) - np.cos(x)) <= tol)
+    with config.plain_jnp():
+        s2, c2 = jax.jit(sincos)(jnp.asarray(x))
+    np.testing.assert_array_equal(np.asarray(s2), np.asarray(jnp.sin(jnp.asarray(x))))
+    np.testing.assert_array_equal(np.asarray(c2), np.asarray(jnp.cos(jnp.asarray(x))))

@@ -65,7 +65,8 @@ def test_report_values_against_numpy(loop):
     x = np.asarray(res.x)
     rho = float(P.screw_ratio)
     defl = x[:, 0] - x[:, 2]
-    assert abs(float(rep.peak_interaction_force) - 4 * float(P.k) * np.abs(defl).max()) < 1e-9
+    f_int = 4 * float(P.k) * defl + 2 * float(P.c1) * (x[:, 1] - x[:, 3])  # springs and rods
+    assert abs(float(rep.peak_interaction_force) - np.abs(f_int).max()) < 1e-9
     assert abs(float(rep.peak_deflection) - np.abs(defl).max()) < 1e-15
     assert abs(float(rep.peak_speed) - np.abs(x[:, 1]).max() / rho) < 1e-9
     u = np.asarray(res.u)

@@ -24,9 +24,11 @@ optional force limit $u = \mathrm{sat}_{F_{max}}(u_{cmd})$. Continuous controlle
 
 A discrete controller steps at the samples `ts` (spaced by its `dt`) and its force is
 held over each sample while the plant moves: `"diffrax"` on the continuous plant with the
-continuous load, or `"exact"` (linear plant) as the ZOH recurrence at the step
-`dt / substeps` with the load held over each sub-step (`substeps=1`: the controller's
-own discrete design model).
+continuous load, `"rk4"` by `substeps` fixed Runge-Kutta steps per sample (any plant; the
+lock-step fitness of tuning on the drive runs the same hold, `seajax._tune.lockstep`), or
+`"exact"` (linear plant) as the ZOH recurrence at the step `dt / substeps` with the load
+held over each sub-step (`substeps=1`: the controller's own discrete design model).
+A `patient` (`seajax.Patient`) puts the limb on the output plate of either plant.
 
 Saturation (`_saturate`), the load (`Scenario.load`), the sensor noise (`_noise`), the
 plant fields (`_Plant`) and the interaction force (`_result`) are each written once.
@@ -44,8 +46,10 @@ from jaxtyping import Array, Float
 
 from .._params import SEAParams
 from .._plant.discretize import c2d, lsim
-from .._plant.linear import linear_model
+from .._plant.patient import Patient
 from .._plant.signals import SampledInput
+from .._plant.simulate import integrate
+from .._plant.stepper import stall_force
 from .controller import TRACKED_OUTPUT as TRACKED_OUTPUT
 from .controller import (
     AbstractContinuousController,
@@ -55,6 +59,9 @@ from .controller import (
 )
 from .controller import closed_loop_matrices as closed_loop_matrices
 from .controller import sea_lqr as sea_lqr
+from .loop_plant import _Plant as _Plant
+from .loop_plant import _rk4_hold as _rk4_hold
+from .loop_plant import make_plant as make_plant
 from .scenario import ForearmLoad as ForearmLoad
 from .scenario import Scenario
 from .scenario import SensorNoise as SensorNoise
@@ -113,34 +120,6 @@ class ClosedLoopResult(eqx.Module):
         return self.x[:, 2] - self.r
 
 
-class _Plant(eqx.Module):
-    """The plant under control: its field with inputs `[u, F_load]` and its mechanical state."""
-
-    params: SEAParams
-    A: Float[Array, "4 4"] | None
-    B: Float[Array, "4 2"] | None
-    model: str = eqx.field(static=True)
-
-    @property
-    def n_state(self) -> int:
-        return 4 if self.model == "linear" else 7
-
-    def mechanical(self, z: Float[Array, "... n_state"]) -> Float[Array, "... 4"]:
-        if self.model == "linear":
-            return z
-        from .._plant.stepper import stepper_mechanical
-
-        return stepper_mechanical(z, self.params)
-
-    def field(self, t, z, u: Float[Array, " 1"], d: Float[Array, " 1"]):
-        w = jnp.concatenate([u, d])
-        if self.model == "linear":
-            return self.A @ z + self.B @ w
-        from .._plant.stepper import stepper_field
-
-        return stepper_field(t, z, w, self.params, drive="torque")
-
-
 def _saturate(u, limit):
     return u if limit is None else jnp.clip(u, -limit, limit)
 
@@ -153,8 +132,6 @@ def _limit(force_limit, params):
             raise ValueError(
                 f"`force_limit` must be a number, 'stall' or None; got {force_limit!r}"
             )
-        from .._plant.stepper import stall_force
-
         return stall_force(params)
     return _f(force_limit)
 
@@ -232,8 +209,6 @@ def _check_sample_grid(ts, dt, r):
 
 def _sampled(plant, ctrl, scenario, ts, r, V, z0, c0, limit, method, substeps, solve):
     """A discrete controller in the loop: a scan over the samples, the force held."""
-    from .._plant.simulate import integrate
-
     dt = ctrl.dt
     if method == "exact":
         Ad, Bd, _ = c2d(plant.A, plant.B, dt / substeps)
@@ -246,6 +221,8 @@ def _sampled(plant, ctrl, scenario, ts, r, V, z0, c0, limit, method, substeps, s
                 return Ad @ zz + Bd @ jnp.stack([u, scenario.load(tj)]), None
 
             return jax.lax.scan(sub, z, jnp.arange(substeps))[0]
+        if method == "rk4":
+            return _rk4_hold(plant, scenario, z, u, t0, dt / substeps, substeps)
         seg = jnp.stack([t0, t0 + dt])
         return integrate(_held_field, z, seg, (plant, u, scenario), **solve)[-1]
 
@@ -284,9 +261,10 @@ def simulate_closed_loop(
     ts: Float[Array, " times"],  # s
     *,
     model: str = "linear",  # or "stepper"
-    method: str = "auto",  # "exact", "diffrax"
+    method: str = "auto",  # "exact", "diffrax", "rk4" (discrete controllers)
     force_limit: float | str | None = None,  # N, "stall" or None
     include_rotor: bool = False,  # of the linear plant
+    patient: Patient | None = None,  # the limb on the output plate
     x0: Float[Array, " n_state"] | None = None,  # m, m/s (linear), stepper state
     c0: Float[Array, " n_c"] | None = None,  # controller state
     sensor_noise: Float[Array, "times n_v"] | None = None,  # on the controller's sensors
@@ -306,14 +284,19 @@ def simulate_closed_loop(
     - `scenario`: a `Scenario`; `ts`: output times, s (for a discrete controller its
       sample grid, spaced by `controller.dt`); the run starts at `ts[0]` from `x0`, `c0`.
     - `model`: `"linear"` or `"stepper"`; `include_rotor`: the linear plant's rotor.
-    - `method`: `"exact"`, `"diffrax"` or `"auto"` (continuous: exact when possible;
-      discrete: diffrax).
+    - `method`: `"exact"`, `"diffrax"`, `"rk4"` (discrete controllers: `substeps` fixed
+      classical Runge-Kutta steps per sample, the force held; the fast path of tuning on
+      the drive) or `"auto"` (continuous: exact when possible; discrete: diffrax).
     - `force_limit`: actuator limit, N: a number, `"stall"` (`stall_force(params)`) or
       `None` (none here; the stepper drive still clips its torque at the stall force).
     - `x0`: plant state (4 linear, 7 stepper; default at rest); `c0`: controller state
       (default `controller.init()`).
+    - `patient`: a `Patient` on the output plate (its inertia, damping, stiffness and
+      catch; its forearm mass for the scenario's `ForearmLoad`); `None`: none (the
+      scenario's load only). Not with `method="exact"` (the catch is nonlinear).
     - `sensor_noise`: samples `(len(ts), n_v)` on the controller's sensors (or give
-      `scenario.noise`; default none); `substeps`: sub-steps of the discrete exact path.
+      `scenario.noise`; default none); `substeps`: sub-steps of a discrete controller's
+      `"exact"` and `"rk4"` paths.
     - `solver`, `rtol`, `atol`, `max_steps`: for diffrax (`integrate`).
 
     **Returns:** `ClosedLoopResult`. **Raises:** `ValueError` naming the argument for a
@@ -322,8 +305,12 @@ def simulate_closed_loop(
     """
     if model not in MODELS:
         raise ValueError(f"`model` must be 'linear' or 'stepper'; got {model!r}")
-    if method not in ("auto", "exact", "diffrax"):
-        raise ValueError(f"`method` must be 'auto', 'exact' or 'diffrax'; got {method!r}")
+    if method not in ("auto", "exact", "diffrax", "rk4"):
+        raise ValueError(
+            f"`method` must be 'auto', 'exact', 'diffrax' or 'rk4'; got {method!r}"
+        )
+    if patient is not None and not isinstance(patient, Patient):
+        raise TypeError(f"`patient` must be a Patient or None; got {type(patient).__name__}")
     if not isinstance(controller, AbstractController):
         raise TypeError(
             "`controller` must be an AbstractController (StateFeedback, LQGController, "
@@ -342,8 +329,18 @@ def simulate_closed_loop(
     limit = _limit(force_limit, params)
     linear = None if discrete else controller.linear()
     if method == "auto":
-        exact_ok = model == "linear" and limit is None and linear is not None
+        exact_ok = model == "linear" and limit is None and linear is not None and patient is None
         method = "exact" if exact_ok and not discrete else "diffrax"
+    if method == "rk4" and not discrete:
+        raise ValueError(
+            "`method='rk4'` (fixed sub-steps between samples) needs a discrete controller "
+            "(e.g. SampledStateFeedback); use 'diffrax' for a continuous one"
+        )
+    if method == "exact" and patient is not None:
+        raise ValueError(
+            "`method='exact'` cannot simulate a `patient` (the limb's catch and its passive "
+            "torque are nonlinear or offset); use method='diffrax' or 'rk4'"
+        )
     if method == "exact" and discrete and model != "linear":
         raise ValueError("`method='exact'` needs model='linear' for a discrete controller")
     if method == "exact" and not discrete and (model != "linear" or limit is not None):
@@ -356,16 +353,10 @@ def simulate_closed_loop(
     if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
         raise ValueError(f"`substeps` must be a positive int; got {substeps!r}")
 
+    plant = make_plant(params, model, include_rotor=include_rotor, patient=patient)
+    params = plant.params
     scenario = scenario.resolve(params)
-    if model == "linear":
-        lm = linear_model(params, include_rotor=include_rotor)
-        plant = _Plant(params=params, A=lm.A, B=lm.B, model=model)
-        z0 = jnp.zeros(4, ts.dtype) if x0 is None else _f(x0)
-    else:
-        from .._plant.stepper import stepper_initial_state
-
-        plant = _Plant(params=params, A=None, B=None, model=model)
-        z0 = stepper_initial_state(params) if x0 is None else _f(x0)
+    z0 = plant.rest(ts.dtype) if x0 is None else _f(x0)
     if z0.shape != (plant.n_state,):
         raise ValueError(
             f"`x0` must have shape ({plant.n_state},) for model={model!r}; got {z0.shape}"
@@ -393,8 +384,6 @@ def simulate_closed_loop(
         h, W = _exact_steps(ts, W)
         S = lsim(Acl, Bw, W, h, x0=s0, hold="foh")
     else:
-        from .._plant.simulate import integrate
-
         sig = SampledInput(ts, W, hold="foh")
         S = integrate(_loop_field, s0, ts, (plant, controller, sig, limit), **solve)
     Z, C = S[:, : plant.n_state], S[:, plant.n_state :]

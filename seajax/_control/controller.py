@@ -41,6 +41,7 @@ __all__ = [
     "AbstractDiscreteController",
     "ControllerMatrices",
     "StateFeedback",
+    "SampledStateFeedback",
     "sea_lqr",
     "closed_loop_matrices",
     "TRACKED_OUTPUT",
@@ -203,6 +204,60 @@ class StateFeedback(AbstractContinuousController):
             C_y=jnp.concatenate([eye4, self.C_int.astype(dt)], axis=0),
             D_v=jnp.concatenate([eye4, jnp.zeros((ni, 4), dt)], axis=0),
         )  # fmt: skip
+
+
+class SampledStateFeedback(AbstractDiscreteController):
+    r"""State feedback run as a drive runs it: sampled every `dt`, the force held between.
+
+    At sample $k$: $u_k = \mathrm{sat}_{u_{max}}(-K[x_k + n_k; \xi_k] + k_r r_k)$, then
+    $\xi_{k+1} = \xi_k + dt\,(C_i x_k - r_k)$ (the integrator of the continuous LQI as
+    a forward-Euler sum of the true tracking error, read without noise as in
+    `StateFeedback`). The digital emulation of a continuous design: with the loop an order
+    of magnitude slower than the sample rate it behaves as the continuous one.
+
+    **Fields:** `K` `(1, 4 + n_i)`, `k_r` `(1,)`, `C_int` `(n_i, 4)` (as `StateFeedback`),
+    `dt` (s), `u_max` (N, the controller's own output limit; `inf` for none).
+    """
+
+    K: Float[Array, "n_u n_s"]
+    k_r: Float[Array, " n_u"]
+    C_int: Float[Array, "n_i n_x"]
+    dt: Float[Array, ""] = eqx.field(converter=_f)
+    u_max: Float[Array, ""] = eqx.field(converter=_f, default=float("inf"))
+
+    @classmethod
+    def from_continuous(cls, controller: StateFeedback, dt, u_max=float("inf")):
+        """The sampled form of a continuous `StateFeedback` (same gains)."""
+        return cls(K=controller.K, k_r=controller.k_r, C_int=controller.C_int, dt=dt,
+                   u_max=u_max)  # fmt: skip
+
+    @property
+    def n_i(self) -> int:
+        return self.C_int.shape[0]
+
+    @property
+    def n_v(self) -> int:
+        return 4
+
+    def check(self) -> None:
+        if self.K.shape != (1, 4 + self.n_i):
+            raise ValueError(
+                f"`controller.K` must have shape (1, {4 + self.n_i}); got {self.K.shape}"
+            )
+
+    def init(self):
+        return jnp.zeros(self.n_i, self.K.dtype)
+
+    def measure(self, x, v):
+        return jnp.concatenate([x + v, self.C_int @ x])
+
+    def integrator(self, c):
+        return c
+
+    def step(self, c, y, r):
+        v = -self.K @ jnp.concatenate([y[:4], c]) + self.k_r * r
+        u = jnp.clip(v, -self.u_max, self.u_max)
+        return c + self.dt * (y[4:] - r), u[0], v[0]
 
 
 def sea_lqr(

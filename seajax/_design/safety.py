@@ -2,7 +2,8 @@ r"""The safety envelope of a controlled SEA: what a patient's limb and the hardw
 
 For a closed-loop response (any plant, any controller) `safety_report` measures:
 
-- `interaction_force`: $\max_t |4k(x_1 - x_2)|$, N, the spring force on the limb.
+- `interaction_force`: $\max_t |4k(x_1 - x_2) + 2C_1(v_1 - v_2)|$, N, the force the
+  springs and rods pass to the limb (`ClosedLoopResult.interaction_force`).
   Limit 160 N: ISO/TS 15066 Annex A, lower arm/wrist, quasi-static contact.
 - `deflection`: $\max_t |x_1 - x_2|$, m. Limit 10 mm: assumed spring travel (about
   25 % of a 40 mm die spring).
@@ -57,7 +58,10 @@ __all__ = [
     "SafetyReport",
     "SafeDesign",
     "safety_report",
+    "envelope_peaks",
+    "envelope_report",
     "safety_penalty",
+    "margin_penalty",
     "select_safe",
     "bandwidth",
     "phase_voltage",
@@ -291,32 +295,50 @@ def safety_report(
     gradient is that of the peak sample).
     """
     limits = (SafetyLimits() if limits is None else limits).resolve(params)
-    x = result.x
-    defl = result.deflection
-    f_int = 4 * params.k * defl
     u_cmd = result.u if u_command is None else jnp.asarray(u_command)
-    peak_f = jnp.max(jnp.abs(f_int))
-    peak_d = jnp.max(jnp.abs(defl))
-    x1min, x1max = jnp.min(x[:, 0]), jnp.max(x[:, 0])
-    speed = jnp.max(jnp.abs(x[:, 1])) / params.screw_ratio
-    peak_u = jnp.max(jnp.abs(u_cmd))
-    volts = jnp.max(
-        phase_voltage(params, jnp.clip(result.u, -limits.max_force, limits.max_force), x[:, 1])
-    )
+    peaks = envelope_peaks(result.x, result.interaction_force, result.u, u_cmd, params, limits)
+    return envelope_report(peaks, limits, closed_loop=closed_loop)
+
+
+def envelope_peaks(x, interaction_force, u, u_command, params: SEAParams, limits: SafetyLimits):
+    """The peaks the envelope limits, over the samples of one run (axis 0), as a tuple
+    `(|F_int|, |x1 - x2|, min x1, max x1, motor speed, |u_cmd|, phase voltage)`.
+
+    `limits` must be resolved (`SafetyLimits.resolve`). The running form (a running max
+    over samples, as the lock-step fitness keeps it) is `envelope_sample` with `max`.
+    """
+    return tuple(jnp.max(v, axis=0) if i not in (2,) else jnp.min(v, axis=0)
+                 for i, v in enumerate(envelope_sample(x, interaction_force, u, u_command,
+                                                       params, limits)))  # fmt: skip
+
+
+def envelope_sample(x, interaction_force, u, u_command, params: SEAParams, limits):
+    """The per-sample quantities of `envelope_peaks` (`x` `(..., 4)`: one sample, a run,
+    or a batch of particles at one sample)."""
+    x1, v1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    volts = phase_voltage(params, jnp.clip(u, -limits.max_force, limits.max_force), v1)
+    return (jnp.abs(interaction_force), jnp.abs(x1 - x2), x1, x1,
+            jnp.abs(v1) / params.screw_ratio, jnp.abs(u_command), volts)  # fmt: skip
+
+
+def envelope_report(peaks, limits: SafetyLimits, *, closed_loop=None) -> SafetyReport:
+    """The `SafetyReport` of the peaks of `envelope_peaks` (resolved `limits`)."""
+    peak_f, peak_d, x1min, x1max, speed, peak_u, volts = peaks
+    dtype = jnp.result_type(peak_f)
     half = 0.5 * (limits.stroke_max - limits.stroke_min)
     stroke_margin = jnp.minimum(limits.stroke_max - x1max, x1min - limits.stroke_min) / half
     if closed_loop is None:
-        bw = jnp.asarray(jnp.inf, x.dtype)
+        bw = jnp.asarray(jnp.inf, dtype)
         stable = jnp.asarray(True)
-        bw_margin = jnp.asarray(jnp.inf, x.dtype)
-        st_margin = jnp.asarray(jnp.inf, x.dtype)
+        bw_margin = jnp.asarray(jnp.inf, dtype)
+        st_margin = jnp.asarray(jnp.inf, dtype)
     else:
         A_cl, b_r, c_y = closed_loop
         stable = is_hurwitz(A_cl)
         bw = bandwidth(A_cl, b_r, c_y)
         bw_margin = jnp.minimum(bw / limits.min_bandwidth - 1.0, 1.0 - bw / limits.max_bandwidth)
         bw_margin = jnp.where(jnp.isfinite(bw), bw_margin, -1.0)
-        st_margin = jnp.where(stable, 1.0, -1.0).astype(x.dtype)
+        st_margin = jnp.where(stable, 1.0, -1.0).astype(dtype)
     margins = jnp.stack([
         1 - peak_f / limits.max_interaction_force,
         1 - peak_d / limits.max_deflection,
@@ -353,7 +375,17 @@ def safety_penalty(
     """
     if kind not in ("quadratic", "barrier"):
         raise ValueError(f"`kind` must be 'quadratic' or 'barrier'; got {kind!r}")
-    m = report.margins
+    return jnp.where(report.stable, margin_penalty(report.margins, kind=kind, weight=weight,
+                                                   cap=cap), jnp.inf)  # fmt: skip
+
+
+def margin_penalty(
+    margins: Float[Array, " n"], *, kind: str = "quadratic", weight: float = 1.0, cap: float = 1.0
+) -> Float[Array, ""]:
+    """`safety_penalty` of the margins alone (`>= 0` safe; NaN violated)."""
+    if kind not in ("quadratic", "barrier"):
+        raise ValueError(f"`kind` must be 'quadratic' or 'barrier'; got {kind!r}")
+    m = margins
     finite = jnp.where(jnp.isfinite(m), m, jnp.where(jnp.isnan(m), -1.0, 1e300))
     if kind == "quadratic":
         p = weight * jnp.sum(jnp.maximum(0.0, -finite) ** 2)
@@ -361,7 +393,7 @@ def safety_penalty(
         safe = jnp.all(finite > 0)
         clipped = jnp.minimum(jnp.where(finite > 0, finite, 1.0), cap)
         p = jnp.where(safe, -weight * jnp.sum(jnp.log(clipped)), jnp.inf)
-    return jnp.where(report.stable, p, jnp.inf)
+    return p
 
 
 class SafeDesign(eqx.Module):

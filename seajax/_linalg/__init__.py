@@ -4,5 +4,6 @@
 - `batched`: particle-last kernels (products, the sweep inverse) for many small matrices.
 - `expm`: the matrix exponential family (one balancing, one matrix, a batch, hold blocks).
 - `lyapunov`: Lyapunov and Stein equations, the stability test, doubling sums.
+- `trig`: `sincos`, sine and cosine in arithmetic that XLA vectorises.
 - `config`: the measured thresholds and the plain-`jnp` switch (DESIGN.md).
 """

@@ -58,6 +58,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._linalg.trig import sincos
 from .._params import SEAParams
 
 __all__ = [
@@ -107,17 +108,19 @@ def stepper_field(
     """
     if drive not in DRIVES:
         raise ValueError(f"`drive` must be one of {sorted(DRIVES)}; got {drive!r}")
-    if jnp.shape(x) != (7,):
-        raise ValueError(f"`x` must have shape (7,) (the stepper state); got {jnp.shape(x)}")
-    if jnp.shape(u) != (DRIVES[drive],):
+    xs, us = jnp.shape(x), jnp.shape(u)
+    if len(xs) < 1 or xs[0] != 7:
+        raise ValueError(f"`x` must have shape (7,) (the stepper state); got {xs}")
+    if len(us) < 1 or us[0] != DRIVES[drive] or us[1:] != xs[1:]:
         raise ValueError(
-            f"`u` must have shape ({DRIVES[drive]},) for drive={drive!r}; got {jnp.shape(u)}"
+            f"`u` must have shape ({DRIVES[drive]},) for drive={drive!r}; got {us}"
+            + (f" (with trailing batch axes {xs[1:]} of `x`)" if xs[1:] else "")
         )
     i_a, i_b, theta, omega, x2, v2, phi = x
     p = params
     nr = p.n_r
     rho, eta = p.screw_ratio, p.efficiency
-    s, c = jnp.sin(nr * theta), jnp.cos(nr * theta)
+    s, c = sincos(nr * theta)
     e_a = -p.torque_constant * omega * s  # Eq. 1
     e_b = p.torque_constant * omega * c  # Eq. 2
     vmax = p.supply_voltage
@@ -149,7 +152,7 @@ def stepper_field(
     di_a = (v_a - p.resistance * i_a - e_a) / p.inductance
     di_b = (v_b - p.resistance * i_b - e_b) / p.inductance
     torque = p.torque_constant * (-i_a * s + i_b * c)  # Eq. 7, phase torques added
-    detent = -p.detent_torque * jnp.sin(4 * nr * theta)
+    detent = -p.detent_torque * 4 * s * c * (c - s) * (c + s)  # sin(4 N_r theta)
     x1, v1 = rho * theta, rho * omega
     spring = 4 * p.k * (x1 - x2) + 2 * p.c1 * (v1 - v2)
     f_ext = spring - end_stop_force(x1, v1, p)

@@ -222,20 +222,26 @@ def stage_table7(ctx: Context) -> None:
     scen = default_scenarios()
     if ctx.quick:
         scen = {k: scen[k] for k in ("forearm", "step load")}
+    dv = ctx.config["drive"]
     res = table7(p, key=jr.PRNGKey(ctx.config["run"]["seed"]), n_particles=int(ps["n_particles"]),
                  n_iters=n_iters, refine_steps=steps, scenarios=scen,
-                 stepper_scenarios=("forearm",) if ctx.quick else None)
+                 drive_particles=8 if ctx.quick else int(dv["n_particles"]),
+                 drive_iters=10 if ctx.quick else int(dv["n_iters"]),
+                 drive_refine_steps=3 if ctx.quick else int(dv["refine_steps"]))
     ctx.results["table7"] = {"rows": res.rows, "tuning": res.tuning, "weights": res.weights,
                              "paper": PAPER_TABLE7}
     for plant in res.traces:
         ctx.figures[f"fig11_{plant}"] = plot_fig11(res.traces, plant)
-    tun = [[name, v["fitness"], v["evaluations"]] for name, v in res.tuning.items()]
+    tun = [[name, v["tuned on"], v["fitness"], v.get("linear-model fitness", v["fitness"])
+            if "safe" in v else v["fitness"], v["evaluations"],
+            ("yes" if v["safe"] else "**NO**: " + ", ".join(v["violations"])) if "safe" in v
+            else "-"] for name, v in res.tuning.items()]
     rows = []
     for r in res.rows:
         st = r["settling s"]
         rows.append([r["plant"], r["scenario"], r["controller"], r["ISE"], r["weighted sum"],
                      r["overshoot %"], "not settled" if not math.isfinite(st) else st,
-                     r["effort N^2 s"], r["peak force N"],
+                     r["effort N^2 s"], r["peak force N"], r["peak speed rpm"],
                      "yes" if r["safe"] else "**NO**: " + ", ".join(r["violations"])])
     best = {k: v["fitness"] for k, v in res.tuning.items()}
     checks = [
@@ -246,31 +252,53 @@ def stage_table7(ctx: Context) -> None:
         ("PSO + gradient vs PSO-LQR (log-diag)",
          best["PSO + gradient"] <= best["PSO-LQR (log-diag)"]),
     ]
+    drive_rows = [r for r in res.rows if r["plant"] == "stepper" and r["tuned on"] == "drive"]
+    if drive_rows:
+        default = "LQR (Bryson, safe on the drive)"
+        ise = {(r["controller"], r["scenario"]): r["ISE"] for r in drive_rows}
+        tuned = sorted({r["controller"] for r in drive_rows} - {default})
+        checks += [
+            (f"{c}: inside the envelope in every scenario on the stepper plant",
+             all(r["safe"] for r in drive_rows if r["controller"] == c)) for c in tuned
+        ] + [
+            (f"{c}: lower stepper-plant ISE than {default} (forearm scenario)",
+             ise[(c, "forearm")] < ise[(default, "forearm")]) for c in tuned
+        ] + [(f"{default}: inside the envelope in every scenario",
+              all(r["safe"] for r in drive_rows if r["controller"] == default))]
     text = (
         "Paper (Table 7, units not stated): LQR ISE 1539.6, weighted sum 352.79; LQR-PSO ISE "
         "1695.3, weighted sum 355.07 - the tuned controller is *worse* on both, yet called "
         "better (paper_notes.md item 15). seajax cannot reproduce those numbers (the paper "
-        "states no "
-        "cost, units or scenario); it reproduces the comparison on the benchmark task of "
-        "`docs/pso_lqr_task.md` (20 mm set point, forearm load, LQI, paper_notes.md items 14 "
-        "and 16).\n\n"
-        "**Tuning** (task cost: sampled ISE + 1e-9 effort, s m^2; fitness evaluations):\n\n"
-        + md_table(["controller", "task cost", "evaluations"], tun)
-        + "\n\n**Tuned is never worse than the default of its own search space:**\n\n"
+        "states no cost, units or scenario); it reproduces the comparison on the benchmark "
+        "task of `docs/pso_lqr_task.md` (20 mm set point, forearm load, LQI, paper_notes.md "
+        "items 14 and 16).\n\n"
+        "Two families of controllers: tuned on the paper's linear model (the paper's "
+        "pipeline), and tuned on the stepper drive itself (`pso_lqr_task(plant=\"stepper\")`:"
+        " the gain run as the drive runs it, sampled at 1 kHz, the current loop, back-emf, "
+        "voltage and force limits in the loop) under the safety envelope in every scenario "
+        "below (Deb's feasibility rules in the swarm, a log barrier in the gradient steps)."
+        " The gap between the two families is the finding: gains tuned on the model leave "
+        "the envelope on the drive.\n\n"
+        "**Tuning** (task cost: sampled ISE + 1e-9 effort, m^2 s, on the plant each was "
+        "tuned on; the linear-model cost of the drive-tuned gains beside it; fitness "
+        "evaluations; the drive-tuned ones' envelope verdict over every scenario):\n\n"
+        + md_table(["controller", "tuned on", "task cost", "linear-model cost", "evaluations",
+                    "safe on the drive"], tun)
+        + "\n\n**Checks:**\n\n"
         + md_table(["check", "holds"], [[c, "yes" if ok else "**NO**"] for c, ok in checks])
         + "\n\n**Evaluation** under each disturbance scenario. Weighted sum: 0.4 ISE + 0.2 "
         "overshoot + 0.2 settling time + 0.2 effort, each normalised by LQR (Bryson) in the "
         "same plant and scenario (which scores 1; a response that never settles counts as "
-        "settling at the horizon). On the stepper plant the same weights design the gain on "
-        "the torque-mode linearisation and the motor force saturates at the drive's stall "
-        "force: gains tuned on the unconstrained linear model with a tiny effort weight "
-        "saturate the real drive, which the table shows. Every response is checked against "
-        "the safety envelope (`seajax.safety_report`: interaction force, spring deflection, "
-        "stroke, motor speed, force and voltage saturation, bandwidth); violations are "
+        "settling at the horizon). On the stepper plant every gain runs sampled at 1 kHz "
+        "with its force held, the motor force limited at the drive's stall force; the "
+        "linear-tuned weights design their gain on the torque-mode linearisation. Every "
+        "response is checked against the safety envelope (`seajax.safety_report`: "
+        "interaction force, spring deflection, stroke, motor speed, force and voltage "
+        "saturation, bandwidth and stability of the loop's linearisation); violations are "
         "named.\n\n"
         + md_table(["plant", "scenario", "controller", "ISE (m^2 s)", "weighted sum",
                     "overshoot %", "settling (s)", "effort (N^2 s)", "peak force (N)",
-                    "safety envelope"], rows)
+                    "peak motor speed (rpm)", "safety envelope"], rows)
         + "".join(f"\n\n![Fig. 11 {pl}](figures/fig11_{pl}.png)" for pl in res.traces)
     )
     ctx.results["table7"]["checks"] = {c: bool(ok) for c, ok in checks}
@@ -278,42 +306,67 @@ def stage_table7(ctx: Context) -> None:
 
 
 def stage_robust(ctx: Context) -> None:
-    """Robust tuning over patients against nominal tuning, on held-out patients."""
+    """Robust tuning over patients against nominal tuning, on the drive, held-out patients."""
     import jax.random as jr
 
-    from .._tune.robust import tune_robust
+    from .._tune.robust import holdout_summary, tune_robust
 
     p = params_from_config(ctx.config)
     rb = ctx.config["robust"]
     quick = ctx.quick
     out = {}
     rows = []
-    for mode in ("worst",) if quick else ("mean", "worst"):
+    # the nominal controller: the one tuned safe on the drive for the paper's patient by
+    # the Table 7 stage (its envelope held in every scenario), when that stage ran
+    drive = ctx.results.get("table7", {}).get("tuning", {}).get("PSO-LQR on the drive (safe)")
+    nominal = None if drive is None else np.asarray(drive["particle"])
+    population = {"body_mass": (rb["body_mass_min"], rb["body_mass_max"]),
+                  "mass_fraction": rb["forearm_fraction"]}
+    for mode in ("worst",):
         res = tune_robust(
             p, key=jr.PRNGKey(ctx.config["run"]["seed"] + 1), mode=mode,
-            n_train=4 if quick else int(rb["n_patients"]),
-            n_holdout=4 if quick else int(rb["n_holdout"]),
-            n_particles=10 if quick else 20, n_iters=20 if quick else 100,
-            body_mass=(rb["body_mass_min"], rb["body_mass_max"]),
-            forearm_fraction=rb["forearm_fraction"],
+            alpha=float(rb["cvar_alpha"]), n_train=3 if quick else int(rb["n_patients"]),
+            n_holdout=3 if quick else int(rb["n_holdout"]),
+            n_particles=6 if quick else int(rb["n_particles"]),
+            n_iters=4 if quick else int(rb["n_iters"]), nominal=nominal,
+            population=population,
         )  # fmt: skip
-        hn, hr = np.asarray(res.holdout_nominal), np.asarray(res.holdout_robust)
-        out[mode] = {"holdout_nominal": hn.tolist(), "holdout_robust": hr.tolist(),
+        nominal = res.nominal_position  # one nominal run serves every objective
+        h = holdout_summary(res)
+        out[mode] = {"holdout_nominal": np.asarray(res.holdout_nominal).tolist(),
+                     "holdout_robust": np.asarray(res.holdout_robust).tolist(),
+                     "holdout_safe_nominal": np.asarray(res.holdout_safe_nominal).tolist(),
+                     "holdout_safe_robust": np.asarray(res.holdout_safe_robust).tolist(),
                      "train_nominal": float(res.train_nominal),
-                     "train_robust": float(res.train_robust)}
-        rows.append([mode, float(res.train_nominal), float(res.train_robust), hn.mean(),
-                     hr.mean(), hn.max(), hr.max()])
+                     "train_robust": float(res.train_robust),
+                     "robust_safe_for_every_training_patient": bool(res.robust_feasible),
+                     **h}  # fmt: skip
+        rows.append([mode, float(res.train_nominal), float(res.train_robust),
+                     h["mean_nominal"], h["mean_robust"], h["worst_nominal"], h["worst_robust"],
+                     f"{h['safe_nominal']}/{h['n_holdout']}",
+                     f"{h['safe_robust']}/{h['n_holdout']}",
+                     f"{100 * h['worst_case_improvement']:.1f} %"])
     ctx.results["robust"] = out
     text = (
-        f"Patients: body mass uniform in {rb['body_mass_min']:.0f}-{rb['body_mass_max']:.0f} kg, "
-        f"forearm {100 * rb['forearm_fraction']:.1f} % of it, elbow sweep 30 -> 150 deg in "
-        "1-2.5 s (the 1 s horizon sees its start). Nominal: tuned for the paper's 2.1 kg "
-        "forearm. Robust: tuned on the mean or the worst case over a training batch "
-        "(vmapped). Both log-diagonal PSO with the same budget; scored on held-out "
-        "patients (task cost, s m^2).\n\n"
+        f"Patients (`seajax.Patient`, `docs/patients.md`): body mass uniform in "
+        f"{rb['body_mass_min']:.0f}-{rb['body_mass_max']:.0f} kg, stature 1.50-1.90 m, "
+        "forearm and hand inertia from Winter's segment table reflected onto the output "
+        "plate (about 1.5-4 kg), passive stiffness and damping indexed by the Modified "
+        "Ashworth grade (0-3), a spastic catch above 5-60 deg/s. They change the dynamics the "
+        "gain acts on. Nominal: tuned on the drive, safe, for the paper's patient (the "
+        "forearm's weight only; the Table 7 stage's safe drive tuning). Robust: tuned on the "
+        "drive for the worst case over a training batch (vmapped; `seajax.tune_robust` also "
+        "offers the mean and the CVaR), the envelope a constraint for every training "
+        "patient. Scored on "
+        "held-out patients (task cost on the drive, m^2 s; how many held-out patients each "
+        "keeps inside the envelope in the task scenario).\n\n"
         + md_table(["objective", "train: nominal", "train: robust", "held-out mean: nominal",
-                    "held-out mean: robust", "held-out worst: nominal", "held-out worst: robust"],
-                   rows)
+                    "held-out mean: robust", "held-out worst: nominal", "held-out worst: robust",
+                    "held-out safe: nominal", "held-out safe: robust",
+                    "worst-case improvement"], rows)
+        + "\n\nA negative improvement means the robust controller costs more: where the "
+        "nominal one is cheaper it is outside the envelope (the motor overspeeds under the "
+        "heavier limbs), and a controller outside the envelope is not a candidate."
     )
     ctx.sections.append(("Robust tuning over patients (beyond the paper)", text))
 

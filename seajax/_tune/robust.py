@@ -1,96 +1,88 @@
-r"""Robust tuning over a population of patients (beyond the paper).
+r"""Robust tuning over a population of patients, on the drive, under the safety envelope.
 
-A patient changes the forearm load of Eq. 21: the forearm mass (2.2 % of a body mass of
-40-120 kg, paper Sec. 2.3 [29]) and the speed of the elbow movement (a flexion from
-30 deg at a constant rate; rehabilitation movements are slow, so a full 120 deg sweep
-takes 1 to 2.5 s, and the 1 s horizon sees its first part). The actuator, the reference
-and the cost are the benchmark task's (`pso_lqr_task`). Robust tuning minimises the mean
-or the worst case of the task cost over a training batch of patients, vmapped; it is
-compared with nominal tuning (the paper's single 2.1 kg forearm) on held-out patients.
+A patient changes the dynamics the gain acts on (`seajax.Patient`: the limb's inertia,
+passive stiffness and damping on the output plate, a spastic catch; population in
+`sample_patients`, sources in `docs/patients.md`), not only the load. Robust tuning
+minimises an aggregate of the task cost on the drive (`pso_lqr_task(plant="stepper")`)
+over a training batch of patients, every patient a `jax.vmap` lane:
+
+- `"mean"`: the mean cost;
+- `"worst"`: the largest cost;
+- `"cvar"`: the conditional value at risk at level `alpha`, the mean of the worst
+  `ceil(alpha n)` costs (Rockafellar & Uryasev 2000; between the mean, `alpha = 1`, and the
+  worst case, `alpha = 1/n`);
+
+with the envelope as a constraint for every training patient (Deb's rules on the largest
+violation over the batch, `seajax._tune.constraints`). The nominal controller is the same
+safe tuning for the paper's patient alone (the forearm's weight, Eq. 21). Both are then
+scored on held-out patients: cost and safety for each.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
-from jaxtyping import Array, Float, PRNGKeyArray
+import numpy as np
+from jaxtyping import Array, Bool, Float, PRNGKeyArray
 
 from .._params import SEAParams
+from .._plant.patient import Patient, sample_patients
+from .constraints import feasibility_fitness, violation
 from .options import PSOOptions
 from .pso import pso
-from .task import LQRTask, pso_lqr_task
+from .safe import SafetyWarning, tune_on_drive
+from .stepper_task import StepperTask
+from .task import pso_lqr_task
 
-__all__ = ["Patients", "sample_patients", "patient_tasks", "population_cost", "RobustResult",
-           "tune_robust"]
+__all__ = ["MODES", "aggregate", "population_fitness", "RobustResult", "tune_robust"]
 
-_DEG = math.pi / 180
-
-
-class Patients(eqx.Module):
-    """A batch of patients: body mass (kg), forearm mass (kg), 30->150 deg duration (s)."""
-
-    body_mass: Float[Array, " patients"]
-    forearm_mass: Float[Array, " patients"]
-    move_duration: Float[Array, " patients"]
-
-    def __len__(self) -> int:
-        return int(self.body_mass.shape[0])
+MODES = ("mean", "worst", "cvar")
 
 
-def sample_patients(
-    key: PRNGKeyArray,
-    n: int,
-    *,
-    body_mass: tuple[float, float] = (40.0, 120.0),
-    forearm_fraction: float = 0.022,
-    move_duration: tuple[float, float] = (1.0, 2.5),
-) -> Patients:
-    """`n` patients, body mass and movement duration uniform in their ranges (kg, s)."""
-    if n < 1:
-        raise ValueError(f"`n` must be >= 1; got {n}")
-    for name, (lo, hi) in (("body_mass", body_mass), ("move_duration", move_duration)):
-        if not (0 < lo <= hi):
-            raise ValueError(f"`{name}` must be a range (low, high) with 0 < low <= high; "
-                             f"got {(lo, hi)}")
-    k1, k2 = jr.split(key)
-    bm = jr.uniform(k1, (n,), minval=body_mass[0], maxval=body_mass[1])
-    dur = jr.uniform(k2, (n,), minval=move_duration[0], maxval=move_duration[1])
-    return Patients(body_mass=bm, forearm_mass=forearm_fraction * bm, move_duration=dur)
+def aggregate(costs: Float[Array, "patients ..."], mode: str, alpha: float = 0.25) -> Array:
+    """Mean, worst case or CVaR at level `alpha` of `costs` over axis 0 (module doc)."""
+    if mode not in MODES:
+        raise ValueError(f"`mode` must be one of {MODES}; got {mode!r}")
+    if mode == "mean":
+        return jnp.mean(costs, axis=0)
+    if mode == "worst":
+        return jnp.max(costs, axis=0)
+    if not 0 < alpha <= 1:
+        raise ValueError(f"`alpha` must be in (0, 1]; got {alpha!r}")
+    k = max(1, math.ceil(alpha * costs.shape[0]))
+    return jnp.mean(jnp.sort(costs, axis=0)[-k:], axis=0)
 
 
-def patient_tasks(
-    patients: Patients, params: SEAParams | None = None, *, parametrisation: str = "log_diag",
-    horizon: float = 1.0,
-) -> LQRTask:
-    """One benchmark task per patient, stacked along a leading axis (for `jax.vmap`)."""
-    params = SEAParams() if params is None else params
-    tasks = []
-    for m, dur in zip(patients.forearm_mass.tolist(), patients.move_duration.tolist()):
-        theta_end = 30 * _DEG + 120 * _DEG * horizon / dur
-        tasks.append(pso_lqr_task(params.replace(forearm_mass=m), theta_end=theta_end,
-                                  horizon=horizon, parametrisation=parametrisation))
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *tasks)
+def _stack(patients: Patient, task: StepperTask):
+    return jax.vmap(lambda q: task.with_patient(q))(patients)
 
 
-def population_cost(
-    p: Float[Array, " n_dims"], tasks: LQRTask, *, mode: str = "mean"
-) -> Float[Array, ""]:
-    """Mean or worst-case (`mode="worst"`) task cost of particle `p` over stacked `tasks`."""
-    if mode not in ("mean", "worst"):
-        raise ValueError(f"`mode` must be 'mean' or 'worst'; got {mode!r}")
-    costs = jax.vmap(lambda t: t.fitness(p))(tasks)
-    return jnp.mean(costs) if mode == "mean" else jnp.max(costs)
+def population_fitness(
+    task: StepperTask, patients: Patient, P: Float[Array, "particles n_dims"], *,
+    mode: str = "worst", alpha: float = 0.25,
+) -> tuple[Array, Array, Array]:
+    """`(fitness, costs (patients, particles), margins (patients, particles, 8))` of a
+    swarm over a batch of patients; the fitness applies Deb's rules with the largest
+    violation over the patients."""
+    J, m, ok = jax.vmap(lambda q: task.with_patient(q).evaluate_batch(P))(patients)
+    cost = jnp.where(ok & jnp.isfinite(J), J, jnp.inf)
+    v = jnp.max(jnp.where(ok, violation(m), jnp.inf), axis=0)
+    return feasibility_fitness(aggregate(cost, mode, alpha), v), cost, m
 
 
 class RobustResult(eqx.Module):
-    """Nominal against robust tuning, both scored on held-out patients.
+    """Nominal against robust tuning on the drive, both scored on held-out patients.
 
-    Fields: the two best particles, and per held-out patient the cost of each
-    (`holdout_nominal`, `holdout_robust`), plus the training-set objective of each.
+    **Fields:** `nominal_position`, `robust_position` (particles), `train_nominal`,
+    `train_robust` (the training objective of each), `holdout_nominal`,
+    `holdout_robust` (cost per held-out patient), `holdout_safe_nominal`,
+    `holdout_safe_robust` (inside the envelope, per held-out patient),
+    `robust_feasible` (safe for every training patient), `mode`, `alpha`.
     """
 
     nominal_position: Float[Array, " n_dims"]
@@ -99,67 +91,90 @@ class RobustResult(eqx.Module):
     train_robust: Float[Array, ""]
     holdout_nominal: Float[Array, " patients"]
     holdout_robust: Float[Array, " patients"]
+    holdout_safe_nominal: Bool[Array, " patients"]
+    holdout_safe_robust: Bool[Array, " patients"]
+    robust_feasible: Bool[Array, ""]
     mode: str = eqx.field(static=True)
+    alpha: float = eqx.field(static=True, default=0.25)
 
 
 def tune_robust(
     params: SEAParams | None = None,
     *,
     key: PRNGKeyArray,
-    n_train: int = 32,
-    n_holdout: int = 32,
-    mode: str = "mean",
+    n_train: int = 16,
+    n_holdout: int = 16,
+    mode: str = "worst",
+    alpha: float = 0.25,
     n_particles: int = 20,
-    n_iters: int = 100,
-    body_mass: tuple[float, float] = (40.0, 120.0),
-    forearm_fraction: float = 0.022,
+    n_iters: int = 40,
+    nominal: Float[Array, " n_dims"] | None = None,
+    population: dict | None = None,
 ) -> RobustResult:
-    """Tune the log-diagonal LQR weights for the nominal patient and for a population.
+    """Tune for the paper's patient and for a population, on the drive (module doc).
 
-    Both PSO runs (same budget) use the `"log_diag"` parametrisation. The nominal run sees
-    only the paper's patient (2.1 kg forearm, 1 s sweep); the robust run minimises
-    `population_cost(..., mode)` over `n_train` sampled patients, with the nominal optimum
-    as one of its initial particles (so it is never worse on its own objective). Both are
-    then scored on `n_holdout` new patients.
+    Both runs are safe log-diagonal PSOs with the same budget (`n_particles` x
+    `n_iters`); the robust swarm starts with the nominal optimum among its particles.
+    `nominal` skips the nominal run (a particle already tuned for the paper's patient);
+    `population` holds keywords of `sample_patients` (ranges of body mass, stature,
+    grades, thresholds). Patients are drawn with independent keys for training and
+    hold-out.
     """
-    if mode not in ("mean", "worst"):
-        raise ValueError(f"`mode` must be 'mean' or 'worst'; got {mode!r}")
+    if mode not in MODES:
+        raise ValueError(f"`mode` must be one of {MODES}; got {mode!r}")
+    for name, v in (("n_train", n_train), ("n_holdout", n_holdout)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"`{name}` must be an int >= 1; got {v!r}")
     params = SEAParams() if params is None else params
-    k_train, k_hold, k_pso = jr.split(key, 3)
-    train = patient_tasks(sample_patients(k_train, n_train, body_mass=body_mass,
-                                          forearm_fraction=forearm_fraction), params)
-    hold = patient_tasks(sample_patients(k_hold, n_holdout, body_mass=body_mass,
-                                         forearm_fraction=forearm_fraction), params)
-    nominal = pso_lqr_task(params, parametrisation="log_diag")
-    lo, hi = nominal.bounds
+    population = {} if population is None else dict(population)
+    k_train, k_hold, k_nom, k_rob, k_init = jr.split(key, 5)
+    train = sample_patients(k_train, n_train, **population)
+    hold = sample_patients(k_hold, n_holdout, **population)
+    task = pso_lqr_task(params, plant="stepper", parametrisation="log_diag", safe=True)
     options = PSOOptions(n_particles=n_particles, n_iters=n_iters, vectorized=True)
-    res_nom = pso(lambda P: nominal.fitness_batch(P), lo, hi, key=k_pso, options=options)
+    if nominal is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SafetyWarning)  # reported per patient below
+            nominal = tune_on_drive(task, key=k_nom, options=options, warn=False).position
+    nominal = jnp.asarray(nominal)
 
-    def robust_fit(P):
-        costs = jax.vmap(lambda t: t.fitness_batch(P))(train)  # (patients, particles)
-        return jnp.mean(costs, 0) if mode == "mean" else jnp.max(costs, 0)
+    def fit(P):
+        return population_fitness(task, train, P, mode=mode, alpha=alpha)[0]
 
-    # the robust swarm starts with the nominal optimum among its particles, so the robust
-    # result is never worse than nominal tuning on the robust (training) objective
-    k_init, k_pso2 = jr.split(k_pso)
+    lo, hi = task.bounds
     init = jr.uniform(k_init, (n_particles, lo.shape[0]), minval=lo, maxval=hi, dtype=lo.dtype)
-    init = init.at[0].set(res_nom.best_position)
-    res_rob = pso(robust_fit, lo, hi, key=k_pso2, options=options, init_position=init)
+    init = init.at[0].set(nominal)
+    res = pso(fit, lo, hi, key=k_rob, options=options, init_position=init)
 
-    @jax.jit
-    def score(P, tasks):  # (2, n_dims) particles -> (patients, 2) costs, the fast path
-        return jax.vmap(lambda t: t.fitness_batch(P))(tasks)
+    @eqx.filter_jit
+    def score(task, pats, P):
+        _, cost, m = population_fitness(task, pats, P, mode=mode, alpha=alpha)
+        return cost, jnp.all(m >= 0, axis=-1)
 
-    both = jnp.stack([res_nom.best_position, res_rob.best_position])
-    h = score(both, hold)
-    tr = score(both, train)
-    agg = jnp.mean if mode == "mean" else jnp.max
+    both = jnp.stack([nominal, res.best_position])
+    # held-out and training patients scored in one call (one compilation)
+    everyone = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), hold, train)
+    cost, safe = score(task, everyone, both)
+    h_cost, h_safe = cost[:n_holdout], safe[:n_holdout]
+    t_cost, t_safe = cost[n_holdout:], safe[n_holdout:]
+    agg = aggregate(t_cost, mode, alpha)
     return RobustResult(
-        nominal_position=res_nom.best_position,
-        robust_position=res_rob.best_position,
-        train_nominal=agg(tr[:, 0]),
-        train_robust=agg(tr[:, 1]),
-        holdout_nominal=h[:, 0],
-        holdout_robust=h[:, 1],
-        mode=mode,
-    )
+        nominal_position=nominal, robust_position=res.best_position,
+        train_nominal=agg[0], train_robust=agg[1],
+        holdout_nominal=h_cost[:, 0], holdout_robust=h_cost[:, 1],
+        holdout_safe_nominal=h_safe[:, 0], holdout_safe_robust=h_safe[:, 1],
+        robust_feasible=jnp.all(t_safe[:, 1]), mode=mode, alpha=float(alpha),
+    )  # fmt: skip
+
+
+def holdout_summary(res: RobustResult) -> dict:
+    """Mean and worst held-out cost of each controller, their safety counts, and the
+    worst-case improvement `1 - worst_robust / worst_nominal` (eager)."""
+    hn, hr = np.asarray(res.holdout_nominal), np.asarray(res.holdout_robust)
+    return {
+        "mean_nominal": float(hn.mean()), "mean_robust": float(hr.mean()),
+        "worst_nominal": float(hn.max()), "worst_robust": float(hr.max()),
+        "worst_case_improvement": float(1 - hr.max() / hn.max()),
+        "safe_nominal": int(np.sum(res.holdout_safe_nominal)),
+        "safe_robust": int(np.sum(res.holdout_safe_robust)), "n_holdout": int(hn.size),
+    }  # fmt: skip

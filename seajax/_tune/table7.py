@@ -1,6 +1,6 @@
 r"""Table 7 and Fig. 11 reproduced: default LQR against PSO-tuned LQRs, under disturbances.
 
-Controllers (all LQI on the end-effector position, designed on the paper's linear model;
+Controllers tuned on the paper's linear model (all LQI on the end-effector position;
 paper_notes.md items 3, 14, 16):
 
 - `"LQR (Bryson)"`: the default, Bryson's rule (`bryson_log_weights`).
@@ -16,15 +16,28 @@ paper_notes.md items 3, 14, 16):
 - `"PSO + gradient"`: the log-diag PSO best refined by gradients through the Riccati
   solution and the exact closed-loop cost (optax).
 
+Tuned on the drive (`drive=True`; `seajax._tune.safe`), the gain acting on the stepper
+plant as the drive runs it, under the safety envelope in every scenario:
+
+- `"LQR (Bryson, safe on the drive)"`: Bryson's rule scaled until safe (`safe_default`);
+- `"PSO-LQR on the drive (safe)"`: log-diagonal PSO with Deb's feasibility rules;
+- `"PSO + gradient on the drive (safe)"`: the same, refined by gradients through the
+  sampled stepper loop with a log barrier on the margins.
+
 Each is evaluated under the scenarios of `default_scenarios` on the linear plant (exact
-path) and on the stepper plant in torque mode (diffrax; the controller designed with the
-same weights on the torque-mode linearisation `include_rotor=True`, the motor force
-limited at the drive's stall force). Measures: ISE, the weighted sum (normalised by the
-default LQR in the same scenario and plant, so the default scores 1), overshoot, settling
-time, effort, peak interaction force.
+path, continuous state feedback) and on the stepper plant in torque mode, run as the drive
+runs a controller: sampled every 1 ms with the force held (`SampledStateFeedback`),
+fixed Runge-Kutta sub-steps, the motor force limited at the drive's stall force. The
+linear-tuned weights are designed there on the torque-mode linearisation
+(`include_rotor=True`). Measures: ISE, the weighted sum (normalised by the default LQR in
+the same scenario and plant, so the default scores 1), overshoot, settling time, effort,
+peak interaction force, peak motor speed, and the safety envelope (`safety_report` with
+the bandwidth and stability of the loop's linearisation).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import equinox as eqx
 import jax
@@ -33,8 +46,8 @@ import jax.random as jr
 import numpy as np
 from jaxtyping import PRNGKeyArray
 
-from .._control.closed_loop import closed_loop
-from .._control.controller import sea_lqr
+from .._control.closed_loop import closed_loop, simulate_closed_loop
+from .._control.controller import TRACKED_OUTPUT, SampledStateFeedback, StateFeedback, sea_lqr
 from .._control.measures import cost_measures, weighted_sum
 from .._control.scenario import (
     ForearmLoad,
@@ -44,11 +57,15 @@ from .._control.scenario import (
     StepReference,
     StrokeReference,
 )
+from .._design.safety import CONSTRAINTS, SafetyLimits, safety_report
 from .._params import SEAParams
+from .._plant.linear import linear_model
 from .pso import pso
+from .safe import SafetyWarning, refine_on_drive, safe_default, tune_on_drive
+from .stepper_task import SUBSTEPS
 from .task import bryson_log_weights, pso_lqr_task
 
-__all__ = ["default_scenarios", "Table7", "table7", "PAPER_TABLE7"]
+__all__ = ["default_scenarios", "Table7", "table7", "plot_fig11", "PAPER_TABLE7"]
 
 # The paper's Table 7 (its units are not stated).
 PAPER_TABLE7 = {"LQR": {"ISE": 1539.6, "weighted sum": 352.79},
@@ -99,22 +116,49 @@ class Table7(eqx.Module):
 
 
 @eqx.filter_jit
-def _evaluate(params, controllers, scenario, ts, plant):
-    """Closed loops and measures of a stack of controllers, vmapped, one compile."""
+def _evaluate(params, gains, scenario, ts, plant, loops):
+    """Closed loops, measures and safety margins of a stack of gains, vmapped, one compile.
 
-    def one(ctrl):
+    On the linear plant the gains run as continuous state feedback (the exact path); on
+    the stepper as the drive runs them, sampled every `ts` step with the force held
+    (`SampledStateFeedback`, fixed Runge-Kutta sub-steps, the stall-force limit)."""
+    limits = SafetyLimits().resolve(params)
+
+    def one(K, loop):
+        c_int = TRACKED_OUTPUT.astype(K.dtype)
         if plant == "linear":
+            ctrl = StateFeedback(K=K, k_r=jnp.zeros(1, K.dtype), C_int=c_int)
             cl = closed_loop(params, ctrl, scenario, ts, model="linear")
         else:
-            cl = closed_loop(params, ctrl, scenario, ts, model="stepper", rtol=1e-6, atol=1e-9)
-        return cl, cost_measures(cl)
+            ctrl = SampledStateFeedback(K=K, k_r=jnp.zeros(1, K.dtype), C_int=c_int,
+                                        dt=ts[1] - ts[0])  # fmt: skip
+            cl = simulate_closed_loop(params, ctrl, scenario, ts, model="stepper",
+                                      method="rk4", force_limit="stall", substeps=SUBSTEPS)
+        rep = safety_report(cl, params, limits=limits, u_command=cl.u_command, closed_loop=loop)
+        return cl, cost_measures(cl), rep.margins
 
-    return jax.vmap(one)(controllers)
+    return jax.vmap(one)(gains, loops)
+
+
+def _loop(params, K, include_rotor):
+    """`(A_cl, b_r, c_y)` of the LQI loop of gain `K` on the linear model."""
+    lm = linear_model(params, include_rotor=include_rotor)
+    dt = lm.A.dtype
+    C = TRACKED_OUTPUT.astype(dt)
+    Aa = jnp.block([[lm.A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
+    Ba = jnp.concatenate([lm.B_control, jnp.zeros((1, 1), dt)])
+    return Aa - Ba @ K, jnp.zeros(5, dt).at[4].set(-1.0), jnp.zeros(5, dt).at[2].set(1.0)
 
 
 def _controller_weights(task, p):
     Q, R = task.weights(jnp.asarray(p))
     return Q, R
+
+
+LINEAR_TUNED = ("LQR (Bryson)", "LQR (identity)", "PSO-LQR (paper)", "PSO-LQR (log-diag)",
+                "PSO + gradient")
+DRIVE_TUNED = ("LQR (Bryson, safe on the drive)", "PSO-LQR on the drive (safe)",
+               "PSO + gradient on the drive (safe)")
 
 
 def table7(
@@ -129,18 +173,24 @@ def table7(
     stepper_scenarios: tuple[str, ...] | None = None,
     horizon: float = 1.0,
     dt: float = 1e-3,
-    stepper_dt: float = 2e-3,
+    drive: bool = True,
+    drive_particles: int = 20,
+    drive_iters: int = 60,
+    drive_refine_steps: int = 20,
 ) -> Table7:
-    """Tune the four controllers and evaluate them (see the module docstring).
+    """Tune the controllers and evaluate them (see the module docstring).
 
-    `stepper_scenarios` limits the (slower) stepper evaluations to some scenarios
-    (default: all); `stepper_dt` is its output grid (s).
+    `stepper_scenarios` limits the stepper evaluations to some scenarios (default: all);
+    the stepper runs on the controller's 1 ms grid (`dt`). With `drive=True` three more
+    controllers are tuned on the stepper plant under the safety envelope in every scenario
+    of `scenarios` (`tune_on_drive`, `drive_particles` x `drive_iters`, then
+    `drive_refine_steps` gradient steps; and Bryson's rule scaled until safe).
     """
     from .refine import refine_lqr
 
     params = SEAParams() if params is None else params
     scenarios = default_scenarios() if scenarios is None else scenarios
-    k1, k2 = jr.split(key)
+    k1, k2, k3 = jr.split(key, 3)
     paper = pso_lqr_task(params, horizon=horizon, dt=dt)
     logd = paper.with_parametrisation("log_diag")
 
@@ -161,7 +211,7 @@ def table7(
     tuning, weights = {}, {}
     for name, (task, p, n_eval) in designs.items():
         tuning[name] = {"fitness": float(task.fitness(jnp.asarray(p))), "evaluations": n_eval,
-                        "particle": np.asarray(p).tolist()}
+                        "particle": np.asarray(p).tolist(), "tuned on": "linear model"}
         Q, R = _controller_weights(task, p)
         weights[name] = (np.diag(np.asarray(Q)).tolist(), float(np.asarray(R)[0, 0]))
     tuning["PSO + gradient"]["refine_evaluations"] = int(ref.n_evaluations)
@@ -171,48 +221,75 @@ def table7(
     p_bg, ref_b = refine_lqr(logd, p_bryson, max_steps=refine_steps)
     tuning["Bryson + gradient"] = {"fitness": float(logd.fitness(p_bg)),
                                    "evaluations": int(ref_b.n_evaluations),
-                                   "particle": np.asarray(p_bg).tolist()}
+                                   "particle": np.asarray(p_bg).tolist(),
+                                   "tuned on": "linear model"}
+    # each plant's gains: the linear-tuned weights designed on that plant's model (the
+    # torque-mode linearisation for the stepper); the drive-tuned gains as tuned
+    gains = {pl: {name: sea_lqr(params, *_controller_weights(t, p),
+                                include_rotor=pl == "stepper", throw=False).K
+                  for name, (t, p, _) in designs.items()} for pl in plants}  # fmt: skip
+    if drive:
+        drive_task = pso_lqr_task(
+            params, plant="stepper", parametrisation="log_diag", horizon=horizon, dt=dt,
+            constraint_scenarios=tuple(v for k, v in scenarios.items() if k != "forearm"),
+        )  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SafetyWarning)  # flagged in the rows instead
+            tuned = {
+                DRIVE_TUNED[0]: safe_default(drive_task, warn=False),
+                DRIVE_TUNED[1]: tune_on_drive(drive_task, key=k3, n_particles=drive_particles,
+                                              n_iters=drive_iters, warn=False),
+            }
+            tuned[DRIVE_TUNED[2]] = refine_on_drive(drive_task, tuned[DRIVE_TUNED[1]],
+                                                    steps=drive_refine_steps, warn=False)
+        for name, res in tuned.items():
+            tuning[name] = {"fitness": res.cost, "evaluations": res.evaluations,
+                            "particle": np.asarray(res.position).tolist(),
+                            "tuned on": "stepper drive (sampled, envelope in every scenario)",
+                            "safe": res.safe, "violations": list(res.violations),
+                            "stage": res.stage,
+                            "linear-model fitness": float(logd.fitness(res.position))}
+            weights[name] = (np.diag(np.asarray(res.Q)).tolist(), float(np.asarray(res.R)[0, 0]))
+            for pl in plants:
+                gains[pl][name] = res.K
 
     rows, traces = [], {}
     for plant in plants:
-        ts = jnp.arange(0.0, horizon + 0.5 * (dt if plant == "linear" else stepper_dt),
-                        dt if plant == "linear" else stepper_dt)
+        ts = jnp.arange(0.0, horizon + 0.5 * dt, dt)
         include_rotor = plant == "stepper"
         names = list(scenarios) if plant == "linear" or stepper_scenarios is None else [
             s for s in scenarios if s in stepper_scenarios]
+        cnames = list(gains[plant])
+        stacked = jnp.stack([gains[plant][c] for c in cnames])
+        loops = jax.vmap(lambda K, ir=include_rotor: _loop(params, K, ir))(stacked)
         for sname in names:
-            scen = scenarios[sname]
-            ctrls = [sea_lqr(params, *_controller_weights(task, p), include_rotor=include_rotor,
-                             throw=False) for task, p, _ in designs.values()]
-            stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *ctrls)
-            cls, ms = _evaluate(params, stacked, scen, ts, plant)
-            results = {}
-            for i, cname in enumerate(designs):
-                pick = jax.tree_util.tree_map(lambda x, i=i: x[i], (cls, ms))
-                results[cname] = pick
+            cls, ms, margins = _evaluate(params, stacked, scenarios[sname], ts, plant, loops)
+            results = {c: jax.tree_util.tree_map(lambda x, i=i: x[i], (cls, ms, margins))
+                       for i, c in enumerate(cnames)}  # fmt: skip
             horizon_s = float(ts[-1])
             # a response that never settles within the horizon counts as settling at the
             # horizon in the weighted sum (reported as NaN = "not settled" in the table)
             censor = {c: eqx.tree_at(lambda mm: mm.settling_time, m, jnp.where(
                 jnp.isfinite(m.settling_time), m.settling_time, horizon_s))
-                for c, (_, m) in results.items()}
+                for c, (_, m, _) in results.items()}
             base = censor["LQR (Bryson)"]
-            from .._design.safety import safety_report
-
-            for cname, (cl, m) in results.items():
-                safe = safety_report(cl, params)
+            for cname, (cl, m, mg) in results.items():
+                viol = [n for n, v in zip(CONSTRAINTS, np.asarray(mg)) if not v >= 0]
                 rows.append({
                     "plant": plant, "scenario": sname, "controller": cname,
+                    "tuned on": "drive" if cname in DRIVE_TUNED else "linear model",
                     "ISE": float(m.ise), "weighted sum": float(weighted_sum(censor[cname], base)),
                     "overshoot %": float(m.overshoot), "settling s": float(m.settling_time),
                     "effort N^2 s": float(m.effort), "peak force N": float(m.peak_force),
                     "peak deflection mm": float(m.peak_deflection) * 1e3,
-                    "safe": bool(safe.ok), "violations": safe.violations,
+                    "peak speed rpm": float(jnp.max(jnp.abs(cl.x[:, 1])) / params.screw_ratio
+                                            * 60 / (2 * np.pi)),
+                    "safe": not viol, "violations": viol,
                 })  # fmt: skip
             if sname == "forearm":
                 traces[plant] = {c: {"t": np.asarray(cl.ts), "x": np.asarray(cl.x),
                                      "r": np.asarray(cl.r), "u": np.asarray(cl.u)}
-                                 for c, (cl, _) in results.items()}
+                                 for c, (cl, _, _) in results.items()}
     return Table7(rows=rows, tuning=tuning, weights=weights, traces=traces)
 
 

@@ -76,7 +76,7 @@ def default_config() -> dict:
             "n_patients": 12,
             "n_holdout": 12,
             "n_particles": 16,
-            "n_iters": 30,
+            "n_iters": 60,
             "cvar_alpha": 0.25,
             "body_mass_min": 45.0,
             "body_mass_max": 120.0,

@@ -152,7 +152,7 @@ def tune_on_drive(
     n_iters: int = 100,
     refine_steps: int = 0,
     barrier_weight: float = 1e-3,
-    learning_rate: float = 0.05,
+    learning_rate: float = 0.01,
     options: PSOOptions | None = None,
     init_position: Float[Array, "particles n_dims"] | None = None,
     warn: bool = True,
@@ -185,7 +185,7 @@ def refine_on_drive(
     *,
     steps: int = 20,
     barrier_weight: float = 1e-3,
-    learning_rate: float = 0.05,
+    learning_rate: float = 0.01,
     warn: bool = True,
 ) -> DriveTuning:
     """Gradient steps (optax Adam, `seajax.refine`) from a safe `start` on the drive cost
@@ -210,7 +210,9 @@ def refine_on_drive(
     evaluations = start.evaluations + int(ref.n_evaluations)
     cand = jnp.asarray(ref.x)
     Jc, mc, okc = eqx.filter_jit(lambda t, P: t.evaluate_batch(P))(task, cand[None])
-    better = bool(okc[0]) and bool(np.all(np.asarray(mc[0]) >= 0)) and float(Jc[0]) < J0
+    # an improvement beyond rounding (the engine and the lock step differ in the last bits)
+    better = (bool(okc[0]) and bool(np.all(np.asarray(mc[0]) >= 0))
+              and float(Jc[0]) < J0 * (1 - 1e-9))
     best, stage = (cand, "pso + gradient") if better else (start.position, start.stage)
     return finish_tuning(task, best, evaluations, t0, stage, history=start.history, warn=warn)
 

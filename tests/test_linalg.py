@@ -214,7 +214,7 @@ def test_stein_quadratic_batched_matches_single_and_stability_test():
         assert bool(is_stable(Ac, discrete=False, linsolve="auto")) == want
 
 
-def test_sincos_against_numpy_and_plain_jnp():
+def test_sincos_against_numpy_and_plain_jnp(monkeypatch):
     """The vectorisable sine/cosine: a few ulp of NumPy's over the stepper's range of
     electrical angles, exact quadrant picks at the multiples of pi/2, and the plain-jnp
     switch gives jnp.sin/jnp.cos."""
@@ -227,7 +227,8 @@ def test_sincos_against_numpy_and_plain_jnp():
     tol = 4e-16 * (1 + np.abs(x) / 1e4)  # the angle's own rounding grows with |x|
     assert np.all(np.abs(np.asarray(s) - np.sin(x)) <= tol)
     assert np.all(np.abs(np.asarray(c) - np.cos(x)) <= tol)
-    with config.plain_jnp():
-        s2, c2 = jax.jit(sincos)(jnp.asarray(x))
+    # the switch, read at trace time; eagerly here, so no compiled cache is cleared
+    monkeypatch.setattr(config, "_PLAIN_JNP", True)
+    s2, c2 = sincos(jnp.asarray(x))
     np.testing.assert_array_equal(np.asarray(s2), np.asarray(jnp.sin(jnp.asarray(x))))
     np.testing.assert_array_equal(np.asarray(c2), np.asarray(jnp.cos(jnp.asarray(x))))

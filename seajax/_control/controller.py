@@ -139,7 +139,39 @@ class AbstractDiscreteController(AbstractController):
         """One sample: `(c, y, r) -> (c_next, u (N), command before its own limit (N))`."""
 
 
-class StateFeedback(AbstractContinuousController):
+class _StateFeedbackSensors(AbstractController):
+    """What state feedback reads and holds, continuous or sampled: the measured state
+    `x + v` (`n_v = 4`) and the tracked output `C_int x` without noise; its state is the
+    integrator `xi` (`n_i` entries)."""
+
+    K: eqx.AbstractVar[Float[Array, "n_u n_s"]]
+    C_int: eqx.AbstractVar[Float[Array, "n_i n_x"]]
+
+    @property
+    def n_i(self) -> int:
+        return self.C_int.shape[0]
+
+    @property
+    def n_v(self) -> int:
+        return 4
+
+    def check(self) -> None:
+        if self.K.shape != (1, 4 + self.n_i):
+            raise ValueError(
+                f"`controller.K` must have shape (1, {4 + self.n_i}); got {self.K.shape}"
+            )
+
+    def init(self):
+        return jnp.zeros(self.n_i, self.K.dtype)
+
+    def measure(self, x, v):
+        return jnp.concatenate([x + v, self.C_int @ x])
+
+    def integrator(self, c):
+        return c
+
+
+class StateFeedback(_StateFeedbackSensors, AbstractContinuousController):
     r"""State feedback with optional integral action and reference gain.
 
     $u = -K [x + n; \xi] + k_r r$, $\dot\xi = C_i x - r$ (before saturation).
@@ -158,32 +190,11 @@ class StateFeedback(AbstractContinuousController):
     C_int: Float[Array, "n_i n_x"]
     design: LQRResult | None = None
 
-    @property
-    def n_i(self) -> int:
-        return self.C_int.shape[0]
-
-    @property
-    def n_v(self) -> int:
-        return 4
 
     def __call__(self, x, xi, r):
         s = jnp.concatenate([x, xi])
         return -self.K @ s + self.k_r * r
 
-    def check(self) -> None:
-        if self.K.shape != (1, 4 + self.n_i):
-            raise ValueError(
-                f"`controller.K` must have shape (1, {4 + self.n_i}); got {self.K.shape}"
-            )
-
-    def init(self):
-        return jnp.zeros(self.n_i, self.K.dtype)
-
-    def measure(self, x, v):
-        return jnp.concatenate([x + v, self.C_int @ x])
-
-    def integrator(self, c):
-        return c
 
     def output(self, c, y, r):
         return self(y[:4], c, r)
@@ -206,7 +217,7 @@ class StateFeedback(AbstractContinuousController):
         )  # fmt: skip
 
 
-class SampledStateFeedback(AbstractDiscreteController):
+class SampledStateFeedback(_StateFeedbackSensors, AbstractDiscreteController):
     r"""State feedback run as a drive runs it: sampled every `dt`, the force held between.
 
     At sample $k$: $u_k = \mathrm{sat}_{u_{max}}(-K[x_k + n_k; \xi_k] + k_r r_k)$, then
@@ -231,28 +242,7 @@ class SampledStateFeedback(AbstractDiscreteController):
         return cls(K=controller.K, k_r=controller.k_r, C_int=controller.C_int, dt=dt,
                    u_max=u_max)  # fmt: skip
 
-    @property
-    def n_i(self) -> int:
-        return self.C_int.shape[0]
 
-    @property
-    def n_v(self) -> int:
-        return 4
-
-    def check(self) -> None:
-        if self.K.shape != (1, 4 + self.n_i):
-            raise ValueError(
-                f"`controller.K` must have shape (1, {4 + self.n_i}); got {self.K.shape}"
-            )
-
-    def init(self):
-        return jnp.zeros(self.n_i, self.K.dtype)
-
-    def measure(self, x, v):
-        return jnp.concatenate([x + v, self.C_int @ x])
-
-    def integrator(self, c):
-        return c
 
     def step(self, c, y, r):
         v = -self.K @ jnp.concatenate([y[:4], c]) + self.k_r * r

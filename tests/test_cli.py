@@ -137,6 +137,7 @@ STEPPER_KEYS = {"K", "Q", "R", "safe", "violations", "stepper_ise", "bryson_step
                 "evaluations", "run_s"}
 
 
+@pytest.mark.slow
 def test_tune_on_the_stepper_safe(tmp_path, capsys):
     """`seajax tune --plant stepper --safe --json`: the JSON keys, a safe controller, its
     envelope numbers consistent with the verdict."""

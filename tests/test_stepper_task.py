@@ -47,8 +47,11 @@ def test_the_task_on_the_drive(task):
 SAFE_LOG_DIAG = [0.12991606, 0.69978968, 0.85834138, 2.21606206, 5.78726766, 2.76402865]
 
 
-@pytest.mark.parametrize("par, p", [("paper", [10.0, 10.0]), ("paper", [2.0, 40.0]),
-                                    ("log_diag", SAFE_LOG_DIAG)])
+@pytest.mark.parametrize("par, p", [
+    ("paper", [10.0, 10.0]),
+    pytest.param("paper", [2.0, 40.0], marks=pytest.mark.slow),
+    pytest.param("log_diag", SAFE_LOG_DIAG, marks=pytest.mark.slow),
+])
 def test_fast_fitness_against_the_adaptive_reference(par, p):
     """RK4 in lock step (0.1 ms) against Tsit5 at rtol 1e-10 on the same sampled loop."""
     task = pso_lqr_task(plant="stepper", parametrisation=par)
@@ -78,6 +81,7 @@ def test_fast_fitness_accuracy_over_the_safe_region():
     assert checked >= 3
 
 
+@pytest.mark.slow
 def test_lockstep_equals_the_engine(task):
     """`evaluate_batch` (lock step, particles last) and `evaluate` (the engine, one
     particle) are the same loop: cost and margins agree to rounding."""
@@ -91,6 +95,7 @@ def test_lockstep_equals_the_engine(task):
         assert_close(np.asarray(m[i]), np.asarray(m1), rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_lockstep_with_a_patient_equals_the_engine():
     patient = Patient.from_body(80.0, 1.8, mas=2.0, catch_velocity=0.2)
     t = pso_lqr_task(plant="stepper", patient=patient)
@@ -104,6 +109,7 @@ def test_lockstep_with_a_patient_equals_the_engine():
     assert abs(float(J0[0]) - float(J[0])) > 1e-3 * float(J[0])
 
 
+@pytest.mark.slow
 def test_fitness_batch_vmaps_over_patients():
     pats = sample_patients(jr.PRNGKey(0), 3)
     t = pso_lqr_task(plant="stepper")
@@ -117,6 +123,7 @@ def test_fitness_batch_vmaps_over_patients():
     assert_close(np.asarray(out[1]), np.asarray(one), rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow
 def test_the_fitness_is_differentiable(task):
     g = jax.grad(lambda p: task.fitness(p))(jnp.array([10.0, 10.0]))
     assert g.shape == (2,) and np.all(np.isfinite(g))
@@ -161,6 +168,7 @@ def test_pso_with_feasibility_rules_finds_the_constrained_optimum():
     assert_close(float(res.best_fitness), 2.0, rtol=2e-3, atol=0)
 
 
+@pytest.mark.slow
 def test_an_unsafe_best_is_flagged_loudly():
     """An envelope no design can meet (1 N of interaction force for a 20 mm step under
     the forearm's 20 N): the best is returned flagged, with a SafetyWarning."""

@@ -3,10 +3,14 @@
 seajax sets the flag itself on import (see `seajax/_xla.py`); it is set here too so that
 tests that import JAX before seajax are covered.
 
-One JAX compilation cache for the whole run, empty at its start: the pytest-xdist workers
-and the notebooks and command lines the tests start in subprocesses share compiled
-programs (the same PSO task, pipeline and solvers are compiled in many of them) instead
-of compiling each again. A user's own `JAX_COMPILATION_CACHE_DIR` is left alone.
+One JAX compilation cache for the whole run, empty at its start, for the notebooks and
+command lines the tests start in subprocesses: they share compiled programs (the same PSO
+task, pipeline and solvers are compiled in many of them) instead of compiling each again.
+The test processes themselves (pytest and its xdist workers) do not write to it: with
+jaxlib 0.10.2 a worker crashed twice in two full runs (segfault / abort inside
+`executable.serialize()` in the cache write, `jax/_src/compilation_cache.py`
+`put_executable_and_time`), after tests that clear JAX's caches (`seajax._linalg.config.
+plain_jnp`). A user's own `JAX_COMPILATION_CACHE_DIR` is left alone.
 """
 
 import atexit
@@ -17,6 +21,7 @@ import tempfile
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="seajax-tests-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    os.environ["SEAJAX_TEST_JAX_CACHE"] = _cache  # ours, not a user's (workers read it)
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
@@ -27,5 +32,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+_ours = os.environ.get("SEAJAX_TEST_JAX_CACHE")
+if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    # the cache directory above is for the subprocesses only (module doc)
+    jax.config.update("jax_compilation_cache_dir", None)
 
 import seajax  # noqa: E402, F401

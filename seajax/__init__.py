@@ -138,7 +138,6 @@ from ._tune.table7 import Table7 as Table7
 from ._tune.table7 import default_scenarios as default_scenarios
 from ._tune.table7 import plot_fig11 as plot_fig11
 from ._tune.table7 import table7 as table7
-from ._tune.pipeline import design_pipeline as design_pipeline
 
 # --- identification: `seajax.ident` is a subpackage, imported on first use
 # (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
@@ -187,12 +186,14 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name):
-    if name == "ident":
-        import importlib
+    import importlib
 
+    if name == "ident":
         return importlib.import_module(".ident", __name__)
+    if name in ("design_pipeline", "PipelineResult"):  # it identifies: imports seajax.ident
+        return getattr(importlib.import_module("._tune.pipeline", __name__), name)
     raise AttributeError(f"module 'seajax' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | {"ident"})
+    return sorted(set(globals()) | {"ident", "design_pipeline", "PipelineResult"})

@@ -136,17 +136,8 @@ class StepperTask(eqx.Module):
     def design_loop(self, K: Float[Array, "1 5"]):
         """`(A_cl, b_r, c_y)`: the loop's linearisation with the patient (inertia, damping
         and stiffness on the output plate), reference column and output row."""
-        loaded = self.patient.load(self.params)
-        lm = linear_model(loaded, include_rotor=True)
-        A = lm.A.at[3, 2].add(-self.patient.reflected_stiffness / loaded.m_out)
-        dt = A.dtype
-        Bu = lm.B_control
-        C = TRACKED_OUTPUT.astype(dt)
-        Aa = jnp.block([[A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
-        Ba = jnp.concatenate([Bu, jnp.zeros((1, 1), dt)])
-        b_r = jnp.zeros(5, dt).at[4].set(-1.0)
-        c_y = jnp.zeros(5, dt).at[2].set(1.0)
-        return Aa - Ba @ K, b_r, c_y
+        return lqi_loop(self.patient.load(self.params), K, include_rotor=True,
+                        ground_stiffness=self.patient.reflected_stiffness)  # fmt: skip
 
     def report(
         self, K: Float[Array, "1 5"], result: ClosedLoopResult | None = None
@@ -226,6 +217,19 @@ class StepperTask(eqx.Module):
     def fitness_batch(self, P: Float[Array, "particles n_dims"]) -> Float[Array, " particles"]:
         """`fitness` of a whole swarm at once (`vectorized=True`)."""
         return self.fitness_of(*self.evaluate_batch(P))
+
+
+def lqi_loop(params: SEAParams, K, *, include_rotor: bool, ground_stiffness=0.0):
+    """`(A_cl, b_r, c_y)` of the LQI loop `u = -K [x; xi]`, `xi' = x2 - r`, on
+    `linear_model(params, include_rotor)` with an optional stiffness from the output plate
+    to ground (N/m, a patient's): the closed-loop matrix, reference column, output row."""
+    lm = linear_model(params, include_rotor=include_rotor)
+    A = lm.A.at[3, 2].add(-ground_stiffness / params.m_out)
+    dt = A.dtype
+    C = TRACKED_OUTPUT.astype(dt)
+    Aa = jnp.block([[A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
+    Ba = jnp.concatenate([lm.B_control, jnp.zeros((1, 1), dt)])
+    return Aa - Ba @ K, jnp.zeros(5, dt).at[4].set(-1.0), jnp.zeros(5, dt).at[2].set(1.0)
 
 
 def stepper_task(

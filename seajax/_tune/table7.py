@@ -57,12 +57,11 @@ from .._control.scenario import (
     StepReference,
     StrokeReference,
 )
-from .._design.safety import CONSTRAINTS, SafetyLimits, safety_report
+from .._design.safety import SafetyLimits, safety_report
 from .._params import SEAParams
-from .._plant.linear import linear_model
 from .pso import pso
-from .safe import SafetyWarning, refine_on_drive, safe_default, tune_on_drive
-from .stepper_task import SUBSTEPS
+from .safe import SafetyWarning, refine_on_drive, safe_default, tune_on_drive, violation_names
+from .stepper_task import SUBSTEPS, lqi_loop
 from .task import bryson_log_weights, pso_lqr_task
 
 __all__ = ["default_scenarios", "Table7", "table7", "plot_fig11", "PAPER_TABLE7"]
@@ -138,16 +137,6 @@ def _evaluate(params, gains, scenario, ts, plant, loops):
         return cl, cost_measures(cl), rep.margins
 
     return jax.vmap(one)(gains, loops)
-
-
-def _loop(params, K, include_rotor):
-    """`(A_cl, b_r, c_y)` of the LQI loop of gain `K` on the linear model."""
-    lm = linear_model(params, include_rotor=include_rotor)
-    dt = lm.A.dtype
-    C = TRACKED_OUTPUT.astype(dt)
-    Aa = jnp.block([[lm.A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
-    Ba = jnp.concatenate([lm.B_control, jnp.zeros((1, 1), dt)])
-    return Aa - Ba @ K, jnp.zeros(5, dt).at[4].set(-1.0), jnp.zeros(5, dt).at[2].set(1.0)
 
 
 def _controller_weights(task, p):
@@ -261,7 +250,7 @@ def table7(
             s for s in scenarios if s in stepper_scenarios]
         cnames = list(gains[plant])
         stacked = jnp.stack([gains[plant][c] for c in cnames])
-        loops = jax.vmap(lambda K, ir=include_rotor: _loop(params, K, ir))(stacked)
+        loops = jax.vmap(lambda K, ir=include_rotor: lqi_loop(params, K, include_rotor=ir))(stacked)
         for sname in names:
             cls, ms, margins = _evaluate(params, stacked, scenarios[sname], ts, plant, loops)
             results = {c: jax.tree_util.tree_map(lambda x, i=i: x[i], (cls, ms, margins))
@@ -274,7 +263,7 @@ def table7(
                 for c, (_, m, _) in results.items()}
             base = censor["LQR (Bryson)"]
             for cname, (cl, m, mg) in results.items():
-                viol = [n for n, v in zip(CONSTRAINTS, np.asarray(mg)) if not v >= 0]
+                viol = violation_names(mg)
                 rows.append({
                     "plant": plant, "scenario": sname, "controller": cname,
                     "tuned on": "drive" if cname in DRIVE_TUNED else "linear model",

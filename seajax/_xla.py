@@ -11,6 +11,17 @@ XLA reads `XLA_FLAGS` once, when the backend starts (on the first computation, n
 `import jax`). `seajax/__init__.py` calls `ensure_safe_xla_flags()` before it imports
 JAX, so `import seajax` first is enough. If the backend already started without the
 flag, a `RuntimeWarning` says so; set the flag in the environment yourself in that case.
+
+A second hazard, of long processes: every program XLA's CPU backend compiles keeps its
+machine code in memory mappings of its own (a few hundred for a program with a dozen
+matrix products), for as long as JAX's caches hold the program. Linux caps the mappings
+of one process (`vm.max_map_count`, 65,530 by default); a process that compiles some
+thousands of distinct programs reaches the cap and crashes with a segmentation fault
+inside XLA's compiler (seen here in a test process after about 15 minutes of tests, and
+a full `seajax reproduce` peaks at about a third of the cap). `release_compiled_code`
+frees the compiled programs, by clearing JAX's caches, when a process nears the cap;
+long-running drivers (the report pipeline between stages, the test suite between tests)
+call it.
 """
 
 import os
@@ -50,4 +61,42 @@ def ensure_safe_xla_flags() -> bool:
             stacklevel=3,
         )
         return False
+    return True
+
+
+MAP_COUNT_FRACTION = 0.5  # release compiled code above this share of `vm.max_map_count`
+
+
+def _map_counts() -> tuple[int, int] | None:
+    """(mappings of this process, the kernel's cap), or `None` where /proc does not tell."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            cap = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            used = sum(1 for _ in f)
+    except (OSError, ValueError):
+        return None
+    return used, cap
+
+
+def release_compiled_code(fraction: float = MAP_COUNT_FRACTION) -> bool:
+    """Clear JAX's caches of compiled programs if this process nears the mapping cap.
+
+    **Arguments:**
+
+    - `fraction`: release when the process holds more than this share of
+        `vm.max_map_count` memory mappings (module doc).
+
+    **Returns:** `True` if the caches were cleared. Nothing happens where `/proc` does not
+    tell (not Linux) or below the threshold. Programs compile again on their next call.
+    """
+    counts = _map_counts()
+    if counts is None or counts[0] <= fraction * counts[1]:
+        return False
+    import gc
+
+    import jax
+
+    jax.clear_caches()
+    gc.collect()
     return True

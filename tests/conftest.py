@@ -6,11 +6,11 @@ tests that import JAX before seajax are covered.
 One JAX compilation cache for the whole run, empty at its start, for the notebooks and
 command lines the tests start in subprocesses: they share compiled programs (the same PSO
 task, pipeline and solvers are compiled in many of them) instead of compiling each again.
-The test processes themselves (pytest and its xdist workers) do not write to it: with
-jaxlib 0.10.2 a worker crashed twice in two full runs (segfault / abort inside
-`executable.serialize()` in the cache write, `jax/_src/compilation_cache.py`
-`put_executable_and_time`), after tests that clear JAX's caches (`seajax._linalg.config.
-plain_jnp`). A user's own `JAX_COMPILATION_CACHE_DIR` is left alone.
+The test processes themselves (pytest and its xdist workers) do not write to it. (With
+jaxlib 0.10.2 workers crashed inside the compiler, in a cache write among other places;
+the cause was the kernel's cap on memory mappings, which the fixture at the end of this
+file keeps a worker under, not the cache.) A user's own `JAX_COMPILATION_CACHE_DIR` is
+left alone.
 """
 
 import atexit
@@ -38,3 +38,19 @@ if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     jax.config.update("jax_compilation_cache_dir", None)
 
 import seajax  # noqa: E402, F401
+
+import pytest  # noqa: E402
+
+from seajax._xla import release_compiled_code  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _stay_under_the_map_cap():
+    """Free compiled programs when a test process nears `vm.max_map_count` (`seajax._xla`).
+
+    A worker of a full run compiles about 20,000 programs; without this it reaches the
+    kernel's cap of memory mappings after some 15 minutes and dies of a segmentation
+    fault inside XLA's compiler, in whatever test is running then.
+    """
+    yield
+    release_compiled_code()

@@ -82,3 +82,38 @@ def test_warns_when_backend_already_started():
             os.environ.pop("XLA_FLAGS", None)
         else:
             os.environ["XLA_FLAGS"] = old
+
+
+MAPS_SCRIPT = r"""
+import seajax, jax, jax.numpy as jnp
+from seajax._xla import _map_counts, release_compiled_code
+
+fns = []
+for i in range(40):  # forty distinct programs of a dozen matrix products each
+    def f(x, i=i):
+        for k in range(12):
+            x = jnp.sin(x) * i + jnp.cos(x * k) @ x
+        return x
+    fns.append(jax.jit(f))
+    fns[-1](jnp.ones((3, 3))).block_until_ready()
+held = _map_counts()[0]
+assert not release_compiled_code(fraction=1.0)  # far below the cap: nothing happens
+assert _map_counts()[0] >= held - 10
+assert release_compiled_code(fraction=0.0)
+freed = _map_counts()[0]
+again = float(fns[0](jnp.ones((3, 3)))[0, 0])  # recompiles, same answer
+print(held, freed, again == float(jax.jit(fns[0].__wrapped__)(jnp.ones((3, 3)))[0, 0]))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs Linux's /proc")
+def test_release_compiled_code_frees_the_mappings_of_compiled_programs():
+    # compiled programs each hold memory mappings until JAX's caches drop them; a process
+    # that keeps thousands reaches `vm.max_map_count` and crashes inside XLA's compiler
+    out = subprocess.run(
+        [sys.executable, "-c", MAPS_SCRIPT], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    held, freed, same = out.stdout.split()
+    assert int(held) - int(freed) > 1000, (held, freed)  # the programs' mappings went
+    assert same == "True"

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import check_output_dir, write_output_dir
+from .._xla import release_compiled_code
 from .config import default_config, merge_config, to_toml
 from .deviations import DEVIATIONS
 
@@ -484,6 +485,7 @@ def reproduce(
         t0 = time.perf_counter()
         fn(ctx)
         ctx.timings[name] = round(time.perf_counter() - t0, 3)
+        release_compiled_code()  # a long session of reproduce calls stays under the map cap
         if progress:
             progress(f"[{i + 1}/{len(todo)}] {name} done in {ctx.timings[name]:.1f} s")
     if out_dir is not None:

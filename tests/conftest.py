@@ -37,10 +37,9 @@ if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     # the cache directory above is for the subprocesses only (module doc)
     jax.config.update("jax_compilation_cache_dir", None)
 
-import seajax  # noqa: E402, F401
-
 import pytest  # noqa: E402
 
+import seajax  # noqa: E402, F401
 from seajax._xla import release_compiled_code  # noqa: E402
 
 

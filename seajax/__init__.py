@@ -7,6 +7,7 @@ float64 by itself: entry points (the CLI, notebooks, tests) call
 """
 
 from ._xla import ensure_safe_xla_flags as _ensure_safe_xla_flags
+from ._xla import release_compiled_code as release_compiled_code
 
 _ensure_safe_xla_flags()
 

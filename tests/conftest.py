@@ -53,3 +53,14 @@ def _stay_under_the_map_cap():
     """
     yield
     release_compiled_code()
+
+
+# The longest files first: `--dist loadfile` hands whole files to the two workers in
+# collection order, and a long file dealt last keeps one worker busy while the other idles
+# (about 200 s of a full run before this order). Measured worker-seconds of a full run.
+LONGEST_FIRST = ("test_notebooks.py", "test_cli.py", "test_stepper_task.py", "test_tune_task.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: files stay whole

@@ -179,6 +179,7 @@ CASES = [
 
 
 @pytest.mark.parametrize("name, fn, exc, fragment", CASES, ids=[c[0] for c in CASES])
+@pytest.mark.slow
 def test_bad_input_table(name, fn, exc, fragment):
     with pytest.raises(exc, match=fragment):
         fn()
@@ -189,6 +190,7 @@ def test_table_is_complete():
     assert len(names) == len(set(names)) == 64
 
 
+@pytest.mark.slow
 def test_numpy_integer_batch_size_is_accepted():
     res = lqr_batched(A4, B4, np.eye(4), R1, batch_size=np.int64(4))
     assert res.K.shape == (1, 1, 4) and bool(res.ok[0])
@@ -237,12 +239,14 @@ JIT_CASES = [
 
 
 @pytest.mark.parametrize("name, fn, args, fragment", JIT_CASES, ids=[c[0] for c in JIT_CASES])
+@pytest.mark.slow
 def test_throw_under_jit_raises_for_every_output(name, fn, args, fragment):
     f = jax.jit(fn)
     with pytest.raises(Exception, match=fragment):
         jax.block_until_ready(f(*(jnp.asarray(x) for x in args)))
 
 
+@pytest.mark.slow
 def test_throw_under_jit_passes_good_designs_through():
     K = jax.jit(lambda a, b, q, r: lqr(a, b, q, r).K)(A2, B2, Q2, R1)
     Kn = np.asarray(lqr(A2, B2, Q2, R1).K)
@@ -273,6 +277,7 @@ FLAG_CASES = [
 
 
 @pytest.mark.parametrize("name, fn, a", FLAG_CASES, ids=[c[0] for c in FLAG_CASES])
+@pytest.mark.slow
 def test_throw_false_flags_under_jit_and_vmap(name, fn, a):
     s = jnp.array([1.0, -1.0])  # design 0 fine, design 1 bad
     res = jax.jit(jax.vmap(fn, in_axes=(None, 0)))(jnp.asarray(a), s)
@@ -301,6 +306,7 @@ def test_eager_throw_false_nonfinite_is_flagged_not_raised():
     assert not bool(res.ok)
 
 
+@pytest.mark.slow
 def test_lqr_batched_nonfinite_design_is_flagged():
     Q = np.stack([np.eye(4), _bad(np.eye(4))])
     res = lqr_batched(A4, B4, Q, 1e-2 * R1)

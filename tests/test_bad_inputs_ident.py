@@ -859,6 +859,7 @@ def test_table_and_result_record_excitation(tmp_path):
     assert "persistently exciting of order 2" in table and "ExcitationWarning" in table
 
 
+@pytest.mark.slow
 def test_good_record_gives_no_identification_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error", ident.IdentificationWarning)

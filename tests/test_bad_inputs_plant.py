@@ -696,6 +696,7 @@ def test_table_covers_every_kind():
 
 
 @pytest.mark.parametrize("hold", ["zoh", "foh"])
+@pytest.mark.slow
 def test_exact_method_non_uniform_ts_is_exact(hold):
     """Concrete non-uniform `ts`: the exact path discretises every step with its own dt
     (before, the first step was used for every step: 29x off here). Oracle: SciPy's
@@ -744,6 +745,7 @@ def test_lsim_per_step_dt_matches_uniform():
     np.testing.assert_allclose(x_steps, x_uniform, rtol=1e-12, atol=1e-18)
 
 
+@pytest.mark.slow
 def test_vmap_over_stacked_params_is_the_fix_the_message_names():
     batch = seajax.SEAParams.stack([P, P.replace(k=1e5)])
     xs = jax.vmap(lambda p: seajax.simulate(p, U, TS, rtol=1e-10, atol=1e-13))(batch)

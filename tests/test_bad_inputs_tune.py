@@ -489,6 +489,7 @@ def test_the_table_is_handled_case_by_case():
 # --- what must keep working ---
 
 
+@pytest.mark.slow
 def test_nan_fitness_is_never_the_best_and_all_nan_is_flagged():
     state = seajax.pso_init(LO, HI, key=K, n_particles=4)
     s = seajax.pso_tell(state, jnp.array([jnp.nan, 3.0, -jnp.inf, 1.0]))
@@ -531,6 +532,7 @@ def test_refine_resume_same_run_is_bit_for_bit(tmp_path):
     np.testing.assert_array_equal(np.asarray(res.history), np.asarray(whole.history))
 
 
+@pytest.mark.slow
 def test_valid_inputs_still_run():
     """The checks do not reject what is valid: w = 0, c1 = c2 = 0, array coefficients,
     numpy ints, typed keys, traced valid bounds and coefficients."""

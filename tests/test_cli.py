@@ -102,6 +102,7 @@ def test_simulate_command(tmp_path, capsys):
     assert cli.main(["config"]) == 2
 
 
+@pytest.mark.slow
 def test_identify_command_and_its_errors(tmp_path, capsys):
     csv = tmp_path / "rec.csv"
     import numpy as np
@@ -167,6 +168,7 @@ def test_tune_safe_needs_the_stepper(capsys):
     assert "--safe needs --plant stepper" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_tune_command(tmp_path, capsys):
     cfg = tmp_path / "small.toml"
     cfg.write_text("[pso]\nn_particles = 6\nn_iters = 30\n")

@@ -39,6 +39,7 @@ def lqi():
     return sea_lqr(P, jnp.eye(5), jnp.array([[1e-6]]))
 
 
+@pytest.mark.slow
 def test_pso_task_reference_values():
     q = jnp.array([1.0, 1.0, 100.0, 3.0])
     rw = jnp.array([1.0, 100.0, 1.0, 10.0])
@@ -48,6 +49,7 @@ def test_pso_task_reference_values():
     np.testing.assert_allclose(fitness(q * 7.0, rw * 7.0), fitness(q, rw), rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_exact_path_matches_forced_response(lqi):
     sc = Scenario(
         StrokeReference(0.0, 0.03, 0.4),
@@ -66,6 +68,7 @@ def test_exact_path_matches_forced_response(lqi):
     np.testing.assert_allclose(res.u, u, rtol=0, atol=1e-8 * np.abs(u).max())
 
 
+@pytest.mark.slow
 def test_exact_agrees_with_diffrax(lqi):
     sc = Scenario(StepReference(0.02, 0.1), (ForearmLoad(), StepLoad(-3.0, 0.5)))
     ts = jnp.linspace(0.0, 0.8, 401)
@@ -76,6 +79,7 @@ def test_exact_agrees_with_diffrax(lqi):
     np.testing.assert_allclose(dx.u, ex.u, rtol=0, atol=1e-6 * np.abs(ex.u).max())
 
 
+@pytest.mark.slow
 def test_saturation(lqi):
     sc = Scenario(StepReference(0.02), (ForearmLoad(duration=0.3),))
     ts = jnp.linspace(0.0, 0.3, 301)
@@ -92,6 +96,7 @@ def test_saturation(lqi):
         closed_loop(P, lqi, sc, ts, force_limit="max")
 
 
+@pytest.mark.slow
 def test_stepper_torque_mode_tracks_like_its_linearisation():
     ctrl = sea_lqr(P, jnp.eye(5), jnp.array([[1e-6]]), include_rotor=True)
     sc = Scenario(StepReference(0.02), (ForearmLoad(duration=0.1),))
@@ -106,6 +111,7 @@ def test_stepper_torque_mode_tracks_like_its_linearisation():
     assert float(jnp.max(jnp.abs(lin.y))) > 1e-3
 
 
+@pytest.mark.slow
 def test_gradient_of_closed_loop_cost_matches_finite_differences():
     def cost(logq):
         return _task_fitness(jnp.exp(logq), jnp.asarray(1.0))
@@ -117,6 +123,7 @@ def test_gradient_of_closed_loop_cost_matches_finite_differences():
     np.testing.assert_allclose(g, (f[0] - f[1]) / (2 * h), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_lqi_rejects_step_load_and_feedforward_tracks():
     ts = jnp.linspace(0.0, 3.0, 3001)
     fast = sea_lqr(P, jnp.diag(jnp.array([1, 1, 1e6, 1, 1e8])), jnp.array([[1e-6]]))
@@ -132,6 +139,7 @@ def test_lqi_rejects_step_load_and_feedforward_tracks():
     assert abs(float(res.error[-1])) > 1e-5  # feed-forward leaves a load offset
 
 
+@pytest.mark.slow
 def test_exact_path_steps_a_non_uniform_grid_exactly(lqi):
     # a grid that thins out: every step is discretised with its own dt (no uniform-step
     # assumption); the oracle is the same loop on a uniform grid that contains every
@@ -150,6 +158,7 @@ def test_exact_path_steps_a_non_uniform_grid_exactly(lqi):
     np.testing.assert_allclose(np.asarray(coarse.x) / scale[:4], ref[:, :4] / scale[:4], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_forearm_load_takes_the_mass_of_the_simulated_params(lqi):
     sc = Scenario(StepReference(0.02), (ForearmLoad(),))
     heavy = P.replace(forearm_mass=3.5)

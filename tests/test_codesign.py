@@ -29,6 +29,7 @@ def optimum(front):
     return z, EVAL(TASK, z)
 
 
+@pytest.mark.slow
 def test_cost_gradient_matches_finite_difference():
     z = TASK.z0()
     g = jax.jit(jax.grad(lambda z: seajax.evaluate_design(TASK, z).cost))(z)
@@ -39,6 +40,7 @@ def test_cost_gradient_matches_finite_difference():
         assert float(g[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-7)
 
 
+@pytest.mark.slow
 def test_optimum_is_better_and_inside_the_envelope(optimum, front):
     z, ev = optimum
     base = EVAL(TASK, TASK.z0(stiffness=150e3))
@@ -93,6 +95,7 @@ def test_pareto_sweep_flags_infeasible_caps(front):
     assert np.all(np.asarray(front.margins)[[1, 3], CONSTRAINTS.index("interaction_force")] < 0)
 
 
+@pytest.mark.slow
 def test_paper_trials_speed_flags():
     tr = seajax.paper_trials(TASK)
     speed = np.asarray(tr.margins)[:, CONSTRAINTS.index("speed")]
@@ -114,6 +117,7 @@ def test_paper_trials_speed_flags():
         )
 
 
+@pytest.mark.slow
 def test_pso_codesign_returns_a_flagged_design():
     res = seajax.pso_codesign(TASK, key=jax.random.key(0), n_particles=4, n_iters=3)
     ev = EVAL(TASK, res.z)
@@ -122,6 +126,7 @@ def test_pso_codesign_returns_a_flagged_design():
     assert np.all(np.diff(np.asarray(res.history)) <= 0)  # best-so-far never worsens
 
 
+@pytest.mark.slow
 def test_check_on_stepper_agrees_with_linear_prediction(optimum):
     z, lin = optimum
     stp = seajax.check_on_stepper(TASK, z, rtol=1e-6, atol=1e-9)

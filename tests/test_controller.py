@@ -84,6 +84,7 @@ class SoftLimitedPD(PD):
         return None
 
 
+@pytest.mark.slow
 def test_every_controller_implements_the_interface(lqi):
     lqg = seajax.sea_lqg(P, Q0, R0)
     dc = seajax.discretize_lqg(P, Q0, R0, dt=1e-3)
@@ -136,6 +137,7 @@ def _scipy_loop(A, B, K, Ci, ts, W, limit):
     return sol.y.T
 
 
+@pytest.mark.slow
 def test_saturated_loop_matches_scipy(lqi):
     ts = jnp.linspace(0.0, 0.3, 301)
     res = simulate_closed_loop(P, lqi, SC, ts, force_limit=8.0, rtol=1e-11, atol=1e-14)
@@ -148,6 +150,7 @@ def test_saturated_loop_matches_scipy(lqi):
     np.testing.assert_array_equal(np.asarray(res.u), np.clip(np.asarray(res.u_command), -8, 8))
 
 
+@pytest.mark.slow
 def test_exact_and_diffrax_agree_on_a_non_uniform_grid(lqi):
     ts = jnp.asarray(np.sort(np.concatenate([np.linspace(0, 0.4, 120), [0.0213, 0.1507]])))
     ex = simulate_closed_loop(P, lqi, SC, ts, method="exact")
@@ -159,6 +162,7 @@ def test_exact_and_diffrax_agree_on_a_non_uniform_grid(lqi):
         traced(ts).block_until_ready()
 
 
+@pytest.mark.slow
 def test_user_controller_linear_and_nonlinear():
     ts = jnp.linspace(0.0, 0.3, 151)
     pd = PD(kp=jnp.asarray(2e3), kd=jnp.asarray(60.0))
@@ -177,6 +181,7 @@ def test_user_controller_linear_and_nonlinear():
     assert float(jnp.max(jnp.abs(res.u))) < 15.0 < float(jnp.max(jnp.abs(ex.u)))
 
 
+@pytest.mark.slow
 def test_discrete_controller_through_the_engine():
     dc = seajax.discretize_lqg(P, Q0, R0, dt=1e-3)
     sc = Scenario(StepReference(0.01, 0.0205), (StepLoad(5.0, 0.0505),))  # between samples
@@ -228,6 +233,7 @@ def test_noise_and_state_errors(lqi):
         simulate_closed_loop(P, eqx.tree_at(lambda c: c.K, lqi, jnp.ones((1, 4))), SC, ts)
 
 
+@pytest.mark.slow
 def test_jit_vmap_grad_through_the_engine(lqi):
     ts = jnp.linspace(0.0, 0.4, 201)
     sc = Scenario(StepReference(0.02), (seajax.ForearmLoad(duration=0.4),))

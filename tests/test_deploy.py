@@ -37,6 +37,7 @@ def exported(ctrl, tmp_path_factory):
     return d, path, seajax.load_json(path)
 
 
+@pytest.mark.slow
 def test_gains_tend_to_the_continuous_design():
     fine = seajax.discretize_lqg(P, Q0, R0, dt=1e-5)
     cont = seajax.sea_lqr(P, Q0, R0, include_rotor=True)
@@ -58,6 +59,7 @@ def test_json_round_trip_is_atomic_and_exact(ctrl, exported):
     assert float(loaded.limits.max_force) == pytest.approx(float(seajax.stall_force(P)), rel=1e-15)
 
 
+@pytest.mark.slow
 def test_exported_controller_on_continuous_plant_matches_discrete_loop(exported):
     _, _, c = exported
     design = seajax.discrete_closed_loop(P, c, SC_STEP, N)

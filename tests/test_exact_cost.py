@@ -47,6 +47,7 @@ def test_signals_match_closed_forms():
 
 
 @pytest.mark.parametrize("hold", ["foh", "zoh"])
+@pytest.mark.slow
 def test_exact_cost_matches_scan_simulation(hold):
     A, B, Bw, K, C, D = _plant()
     n_s = 400
@@ -110,6 +111,7 @@ TABLE = {
 
 
 @pytest.mark.parametrize("q,rw", list(TABLE))
+@pytest.mark.slow
 def test_exact_cost_matches_forced_response_and_task_table(q, rw):
     ref, (Aa, Ba, Bw, K) = pso_task_reference(q, rw)
     sig = seajax.step_signal(jnp.array([0.02, 0.0])) + seajax.sine_signal(
@@ -123,6 +125,7 @@ def test_exact_cost_matches_forced_response_and_task_table(q, rw):
     np.testing.assert_allclose(float(Jb[0]), ref, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_batched_kernels_against_scipy():
     rng = np.random.default_rng(5)
     S = rng.normal(size=(6, 6))
@@ -145,6 +148,7 @@ def test_batched_kernels_against_scipy():
 
 
 @pytest.mark.parametrize("n", [1, 2, 5, 7, 10])
+@pytest.mark.slow
 def test_sweep_inverse_even_and_odd_sizes(n):
     """2x2 pivot blocks and a last 1x1 block: inverse, log|det|, exact symmetry."""
     rng = np.random.default_rng(n)
@@ -186,6 +190,7 @@ def test_batched_product_matches_einsum_under_jit_and_vmap(P):
     np.testing.assert_allclose(np.asarray(dZ), ref, rtol=1e-13, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_care_batched_against_scipy_and_flags_failure():
     rng = np.random.default_rng(7)
     A = rng.normal(size=(6, 4, 4))
@@ -211,6 +216,7 @@ def test_care_batched_against_scipy_and_flags_failure():
     assert np.asarray(st2.ok).tolist() == [False, True]
 
 
+@pytest.mark.slow
 def test_care_batched_flags_mean_what_care_flags_mean():
     """One result type, one meaning: batched flags equal `vmap(care)`'s on every design."""
     rng = np.random.default_rng(8)
@@ -228,6 +234,7 @@ def test_care_batched_flags_mean_what_care_flags_mean():
         seajax.care_batched(A, B[:3], np.eye(3), np.eye(1))
 
 
+@pytest.mark.slow
 def test_exact_cost_is_differentiable():
     A, B, Bw, K, C, D = _plant(seed=2)
 

@@ -63,6 +63,7 @@ def test_armax_predictor_is_eq25(armax_data, armax_model):
     np.testing.assert_allclose(e, e_ref, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_armax_agrees_with_statsmodels(armax_data, armax_model):
     """ARMAX = regression on lagged y, u with MA(2) errors: statsmodels SARIMAX(0,0,2) + exog."""
     from statsmodels.tsa.statespace.sarimax import SARIMAX
@@ -87,6 +88,7 @@ def test_gauss_newton_matches_lm(armax_data, armax_model):
     np.testing.assert_allclose(np.asarray(m.c), np.asarray(armax_model.c), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_order_search_picks_true_order():
     rng = np.random.default_rng(2)
     u = rng.standard_normal(3000)

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
+import pytest
 import scipy.linalg
 
 from seajax._params import SEAParams
@@ -30,6 +31,7 @@ def test_logm_matches_scipy():
     np.testing.assert_allclose(L, 0.3 * A, rtol=0, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_recovers_the_sea_model_without_noise():
     lm, x, u = _record(SEAParams(), jr.key(0))
     A, B = identify_state_space(x, u, DT)
@@ -38,6 +40,7 @@ def test_recovers_the_sea_model_without_noise():
     assert err < 1e-6  # relative Frobenius error of [A B]
 
 
+@pytest.mark.slow
 def test_vmaps_over_designs():
     p = SEAParams()
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), p)

@@ -19,6 +19,7 @@ def test_emps_pd_law_matches_record(emps):
     assert np.sqrt(np.mean((law - v) ** 2)) < 0.1 * np.std(v)
 
 
+@pytest.mark.slow
 def test_emps_closed_loop_simulation(emps):
     tr, va, te = ident.split(emps.data)
     m = ident.n4sid(tr, 4, detrend=True)

@@ -29,6 +29,7 @@ def narx_fit(blocks):
     return ident.nn(tr, va, key=jr.key(1), na=2, nb=2, hidden=15, epochs=3000)
 
 
+@pytest.mark.slow
 def test_narx_beats_linear_on_nonlinear_system(blocks, narx_fit):
     tr, va, te = blocks
     f = narx_fit
@@ -62,6 +63,7 @@ def test_lm_history_and_determinism(blocks, narx_fit):
     np.testing.assert_array_equal(np.asarray(g.train_loss)[:n], tl)
 
 
+@pytest.mark.slow
 def test_adam_and_simulation_loss(blocks):
     tr, va, te = blocks
     f = ident.nn(
@@ -91,6 +93,7 @@ def test_adam_and_simulation_loss(blocks):
     assert float(ident.compare(g.model, te).scores.fit[0]) > 95.0
 
 
+@pytest.mark.slow
 def test_static_2_15_2_network():
     rng = np.random.default_rng(3)
     u = rng.uniform(-1, 1, (800, 2))

@@ -71,6 +71,7 @@ def test_history_and_early_stopping(fitted):
     assert fit.stop_reason in ("max_epochs", "validation", "mu_max", "min_grad")
 
 
+@pytest.mark.slow
 def test_discrete_map_matches_diffrax(fitted):
     """The RK4 map (2 steps of 2 s, input held) against adaptive Tsit5 on the same field."""
     _, _, fit = fitted
@@ -88,6 +89,7 @@ def test_discrete_map_matches_diffrax(fitted):
     np.testing.assert_allclose(np.asarray(got), np.asarray(ref[:-1]), atol=1e-5)  # V
 
 
+@pytest.mark.slow
 def test_outflow_monotone_and_zero_when_empty():
     """Any parameters: f_i(0) = 0 and f_i nondecreasing (positive weights), both activations."""
     xs = jnp.linspace(0.0, 15.0, 301)
@@ -111,6 +113,7 @@ def test_outflow_monotone_and_zero_when_empty():
             assert np.all(f[-1] > 0.0)
 
 
+@pytest.mark.slow
 def test_estimate_x0_recovers_the_state(fitted):
     """Without the prior, x0 from 15 noise-free samples of the model's own output."""
     _, _, fit = fitted

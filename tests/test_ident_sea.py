@@ -59,6 +59,7 @@ def test_noise_and_errors():
         ident.sea_dataset(key=jr.key(0), excitation="noise")
 
 
+@pytest.mark.slow
 def test_paper_table6_pipeline(linear_data):
     rng = np.random.default_rng(0)
     noisy = ident.IOData(

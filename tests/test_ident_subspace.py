@@ -99,6 +99,7 @@ def test_multi_experiment_and_chunking(system):
     np.testing.assert_allclose(np.sort_complex(np.asarray(m.poles)), TRUE_POLES, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_stable_enforcement_on_measured_tanks():
     tr, _, te = ident.split(ident.load_cascaded_tanks())
     free = ident.n4sid(tr, 2, detrend=True, block_rows=3)

@@ -45,6 +45,7 @@ def _badly_scaled(rng, n=5):
 # ---- the plain-jnp switch ------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_switch_reads_the_environment_once():
     assert [config._env_flag(v) for v in ("1", "yes", "0", "", None, "off")] == [
         True, True, False, False, False, False,
@@ -73,6 +74,7 @@ def _both_ways(fn, *args):
     return outs
 
 
+@pytest.mark.slow
 def test_tricks_and_plain_jnp_agree_kernel_by_kernel():
     rng = np.random.default_rng(0)
     P = config.FENCED_FROM  # fenced from here on
@@ -90,6 +92,7 @@ def test_tricks_and_plain_jnp_agree_kernel_by_kernel():
     np.testing.assert_array_equal(d1, d2)
 
 
+@pytest.mark.slow
 def test_tricks_and_plain_jnp_agree_on_the_pso_fitness():
     """End to end (fenced products, sweep writes, LU permutation): the paper's box agrees to
     rounding (the products round differently in the last bit: 1e-11 after the sign
@@ -109,6 +112,7 @@ def test_tricks_and_plain_jnp_agree_on_the_pso_fitness():
 # ---- solves ----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_linsolve_kernels_agree():
     rng = np.random.default_rng(1)
     M = rng.normal(size=(8, 6, 6)) + 3 * np.eye(6)
@@ -136,6 +140,7 @@ def test_the_linsolve_kernels_agree():
         seajax.care(np.eye(2), np.ones((2, 1)), np.eye(2), np.eye(1), linsolve="sweep")
 
 
+@pytest.mark.slow
 def test_positive_definite_test_single_and_batched():
     R = np.stack([np.eye(3), np.diag([1.0, -1.0, 2.0]), [[2, 1, 0], [1, 2, 1], [0, 1, 2.0]]])
     want = [True, False, True]
@@ -157,6 +162,7 @@ def test_balance_is_an_exact_similarity_single_and_batched():
     np.testing.assert_array_equal(db[:, 0], np.asarray(balance(jnp.asarray(Xs[0]))))
 
 
+@pytest.mark.slow
 def test_expm_single_batched_and_hold_blocks_against_scipy():
     rng = np.random.default_rng(3)
     Xs = np.stack([_badly_scaled(rng) for _ in range(3)] + [rng.normal(size=(5, 5)) * 8])

@@ -29,6 +29,7 @@ def _sys(seed, n, m):
 
 
 @pytest.mark.parametrize("seed,n,m", [(0, 1, 1), (1, 3, 2), (2, 5, 1), (3, 8, 3)])
+@pytest.mark.slow
 def test_lqr_matches_python_control(seed, n, m):
     A, B = _sys(seed, n, m)
     Q, R = np.eye(n), 0.5 * np.eye(m)
@@ -52,6 +53,7 @@ def test_lqr_integral_action_matches_python_control():
     assert np.all(np.real(res.E) < 0)
 
 
+@pytest.mark.slow
 def test_dlqr_matches_python_control():
     A, B = _sys(4, 4, 2)
     A = 1.1 * A / np.max(np.abs(np.linalg.eigvals(A)))
@@ -104,6 +106,7 @@ def test_results_index_like_python_controls_tuple():
     assert results[2][0].shape == (2, 1, 4) and results[2][-1].shape == (2, 4)
 
 
+@pytest.mark.slow
 def test_lqr_result_and_lqr_batch_ok_mean_the_same():
     """`LQRResult.ok` and `LQRBatch.ok` are both `RiccatiSolution.ok` of their solution."""
     A = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0]), np.diag([0.5, -1.0])])

@@ -35,6 +35,7 @@ def sea_batch():
     return Q, R, res
 
 
+@pytest.mark.slow
 def test_sea_designs_match_python_control(sea_batch):
     Q, R, res = sea_batch
     assert res.K.shape == (37, 1, 5) and res.S.shape == (37, 5, 5)
@@ -45,6 +46,7 @@ def test_sea_designs_match_python_control(sea_batch):
         assert _rel(res.S[i], Sc) < 1e-9
 
 
+@pytest.mark.slow
 def test_chunking_does_not_change_results(sea_batch):
     Q, R, res = sea_batch
     whole = seajax.lqr_batched(A4, B4, Q, R, integral_action=C_INT, batch_size=None)
@@ -53,6 +55,7 @@ def test_chunking_does_not_change_results(sea_batch):
     np.testing.assert_allclose(np.asarray(single.K[0]), np.asarray(res.K[5]), rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_random_batched_plants_match_scipy_and_general_lqr():
     rng = np.random.default_rng(11)
     n, m, P = 4, 2, 9
@@ -74,6 +77,7 @@ def test_random_batched_plants_match_scipy_and_general_lqr():
     )
 
 
+@pytest.mark.slow
 def test_failed_design_is_flagged_not_raised():
     A = np.stack([np.diag([1.0, -1.0]), np.diag([-2.0, -1.0])])
     B = np.stack([np.zeros((2, 1)), np.ones((2, 1))])  # first: unstable mode, no input
@@ -104,6 +108,7 @@ def test_pivots_to_permutation_and_lu_inverse_match_lapack():
     np.testing.assert_allclose(np.asarray(logdet), np.linalg.slogdet(np.asarray(M))[1], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_sharded_over_two_host_devices_equals_one_device():
     """In a fresh interpreter with two CPU devices: the sharded batch equals one device."""
     code = textwrap.dedent(
@@ -131,6 +136,7 @@ def test_sharded_over_two_host_devices_equals_one_device():
     assert float(out.stdout.strip().splitlines()[-1]) < 1e-13
 
 
+@pytest.mark.slow
 def test_auto_linsolve_recovers_designs_the_unpivoted_sweep_fails():
     """Weights spanning eight decades: the sweep fails some designs, "auto" re-solves them."""
     rng = np.random.default_rng(1)
@@ -150,6 +156,7 @@ def test_auto_linsolve_recovers_designs_the_unpivoted_sweep_fails():
         seajax.lqr_batched(A4, B4, Q, R, linsolve="qr", **kw)
 
 
+@pytest.mark.slow
 def test_refine_tol_polishes_designs_above_it():
     """Designs above `refine_tol` are re-solved with a Newton step; `None` keeps the sweep's."""
     rng = np.random.default_rng(4)

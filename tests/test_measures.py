@@ -45,6 +45,7 @@ def test_integrals_of_simple_signals():
     [([1.0], [1.0, 0.6, 1.0], None), ([2.0], [1.0, 3.0, 2.0], None), ([-1.0, 1.0], [1, 2, 1], None),
      ([1.0], [1.0, 0.2, 1.0], 1.0), ([-3.0], [1.0, 1.0, 4.0], None)],
 )  # fmt: skip
+@pytest.mark.slow
 def test_step_info_matches_python_control(num, den, yfinal):
     sys = control.tf(num, den)
     T = np.linspace(0, 12, 2401)
@@ -60,6 +61,7 @@ def test_step_info_matches_python_control(num, den, yfinal):
             assert abs(got[k] - v) <= 1e-9 * max(1.0, abs(v)), k
 
 
+@pytest.mark.slow
 def test_steady_state_peak_measures():
     assert float(
         seajax.steady_state_error(jnp.array([0.0, 0.9, 0.98]), jnp.ones(3))
@@ -72,6 +74,7 @@ def test_steady_state_peak_measures():
     assert float(seajax.overshoot(t, y)) == 0.0
 
 
+@pytest.mark.slow
 def test_ise_lyapunov_matches_simulation_and_quadrature():
     p = seajax.SEAParams()
     ctrl = seajax.sea_lqr(p, jnp.diag(jnp.array([1, 1, 1e6, 1, 1e8])), jnp.array([[1e-6]]))
@@ -96,6 +99,7 @@ def test_ise_lyapunov_matches_simulation_and_quadrature():
     assert abs(float(ise_lyapunov(Acl, C, -s_inf)) - s_inf @ P @ s_inf) < 1e-9 * ref
 
 
+@pytest.mark.slow
 def test_cost_measures_and_weighted_sum():
     p = seajax.SEAParams()
     ts = jnp.linspace(0.0, 1.0, 1001)

@@ -33,6 +33,7 @@ def test_lqe_matches_python_control(lqg):
     assert np.allclose(np.asarray(lqg.L), Lc, rtol=1e-7, atol=1e-7 * np.abs(Lc).max())
 
 
+@pytest.mark.slow
 def test_lqe_random_system_matches_scipy():
     rng = np.random.default_rng(0)
     A = rng.normal(size=(3, 3)) - 2 * np.eye(3)
@@ -76,6 +77,7 @@ def test_dlqe_random_system_matches_python_control():
     assert np.allclose(np.asarray(res.P), Pc, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_error_converges_as_predicted(lqg):
     A_err = np.asarray(LM.A - lqg.L @ C)
     assert np.max(np.linalg.eigvals(A_err).real) < -40.0
@@ -95,6 +97,7 @@ def test_error_converges_as_predicted(lqg):
     assert np.max(np.abs(np.asarray(exact.loop.x - sf.x))) <= 1e-9 * 0.01
 
 
+@pytest.mark.slow
 def test_lqg_exact_path_matches_scipy_and_diffrax(lqg):
     # oracle: SciPy's FOH `lsim` of the loop formed by hand (separation form), with a
     # load step, sensor noise and an initial estimation error
@@ -134,6 +137,7 @@ def test_lqg_exact_path_matches_scipy_and_diffrax(lqg):
     np.testing.assert_allclose(nu.loop.x / s2, nu_dx.loop.x / s2, rtol=0, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_lqg_on_stepper_plant(lqg):
     ts = jnp.linspace(0.0, 0.6, 301)
     sc = seajax.Scenario(

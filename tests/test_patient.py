@@ -70,6 +70,7 @@ def test_plate_force_by_hand():
     )
 
 
+@pytest.mark.slow
 def test_the_papers_patient_adds_nothing_but_the_weight():
     p = Patient.paper()
     assert float(p.reflected_mass) == 0.0 and float(p.plate_force(0.01, 0.3)) == 0.0
@@ -83,6 +84,7 @@ def test_the_papers_patient_adds_nothing_but_the_weight():
     np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_engine_with_a_linear_limb_matches_the_loaded_linear_model():
     """No catch: the limb is linear (inertia, damping, stiffness, a constant passive
     torque); the engine's diffrax run equals the exact run of the hand-loaded model."""

@@ -64,6 +64,7 @@ def _u(t):
     return np.array([3.0 * np.sin(40 * t) + 1.0, -2.0 * np.cos(7 * t)])
 
 
+@pytest.mark.slow
 def test_simulate_linear_matches_solve_ivp():
     p = P.replace(c1=0.5, c2=1.0)
     A, B = (np.asarray(m) for m in seajax.linear_model(p))
@@ -94,6 +95,7 @@ def test_simulate_step_matches_matrix_exponential():
     np.testing.assert_allclose(xe, ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
 
 
+@pytest.mark.slow
 def test_exact_and_diffrax_agree_on_sampled_input_foh():
     p = P.replace(c1=0.5, c2=1.0)
     ts = np.linspace(0.0, 0.1, 101)
@@ -130,6 +132,7 @@ def test_stiff_spring_works_by_default():
     assert np.max(np.abs(xs - xe)) / np.max(np.abs(xe)) < 1e-5
 
 
+@pytest.mark.slow
 def test_jit_vmap_grad_through_simulate():
     ts = jnp.linspace(0.0, 0.05, 11)
     u = jnp.array([5.0, -1.0])
@@ -252,6 +255,7 @@ def test_stepper_holding_torque_follows_sinusoid():
     )
 
 
+@pytest.mark.slow
 def test_stepper_no_load_speed_follows_step_rate():
     p = P
     w = 200 * 2 * np.pi / 60
@@ -307,6 +311,7 @@ def test_stepper_limits():
     )
 
 
+@pytest.mark.slow
 def test_motion_trials_table2():
     r = seajax.motion_trials(P, n_samples=51)
     rho = 8e-3 / (2 * np.pi)

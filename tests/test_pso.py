@@ -44,6 +44,7 @@ BOX = {sphere: 5.0, rosenbrock: 2.0, rastrigin: 5.12}
 
 @pytest.mark.parametrize("f", [sphere, rosenbrock, rastrigin], ids=lambda f: f.__name__)
 @pytest.mark.parametrize("dim", [2, 10])
+@pytest.mark.slow
 def test_at_least_as_good_as_pyswarms_at_equal_budget(f, dim):
     n_particles, n_iters, n_seeds = 20, 120, 21
     lo, hi = -BOX[f] * np.ones(dim), BOX[f] * np.ones(dim)
@@ -76,6 +77,7 @@ def test_boundary_strategies_match_pyswarms_handlers():
 
 
 @pytest.mark.parametrize("bounds", ["periodic", "reflect", "clip", "random"])
+@pytest.mark.slow
 def test_positions_stay_in_bounds_every_iteration(bounds):
     lo, hi = jnp.array([1.0, 1.0]), jnp.array([100.0, 100.0])
     state = seajax.pso_init(lo, hi, key=jr.PRNGKey(1), n_particles=16)
@@ -87,6 +89,7 @@ def test_positions_stay_in_bounds_every_iteration(bounds):
     assert bool(jnp.all((state.position >= lo) & (state.position <= hi)))
 
 
+@pytest.mark.slow
 def test_determinism_and_ask_tell_equals_pso():
     lo, hi = -5 * jnp.ones(3), 5 * jnp.ones(3)
     a = seajax.pso(rastrigin, lo, hi, key=jr.PRNGKey(7), n_iters=60)
@@ -116,6 +119,7 @@ def test_non_finite_fitness_counts_as_inf():
     assert float(r.best_fitness) < 1e-3
 
 
+@pytest.mark.slow
 def test_early_stop_schedule_clamp_and_vectorized():
     lo, hi = -5 * jnp.ones(2), 5 * jnp.ones(2)
     r = seajax.pso(sphere, lo, hi, key=jr.PRNGKey(3), n_iters=500, tol=1e-6, patience=10)
@@ -160,6 +164,7 @@ def test_checkpoint_resume_is_bit_for_bit(tmp_path):
         seajax.load_checkpoint(path, (full.state,))
 
 
+@pytest.mark.slow
 def test_sweep_matches_single_runs_and_large_batches():
     lo, hi = -5 * jnp.ones(2), 5 * jnp.ones(2)
     key = jr.PRNGKey(4)

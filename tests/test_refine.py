@@ -64,6 +64,7 @@ def test_task_gradient_matches_finite_differences(task):
     assert abs(gp @ np.asarray(p)) <= 1e-6 * np.linalg.norm(gp) * np.linalg.norm(p)
 
 
+@pytest.mark.slow
 def test_refinement_lowers_cost_in_far_fewer_evaluations(task):
     """From Bryson's rule in the log-diagonal parametrisation: below the PSO's best (~8.5469e-5,
     10 x 1000 = 10,000 evaluations) in a few hundred evaluations."""
@@ -77,6 +78,7 @@ def test_refinement_lowers_cost_in_far_fewer_evaluations(task):
     assert h[-1] < h[0]
 
 
+@pytest.mark.slow
 def test_refining_the_pso_best_never_raises_the_cost(task):
     p0 = jnp.array([3.0, 10.0])  # near the ridge; the refined point is never worse
     p, r = seajax.refine_lqr(task, p0, max_steps=40)
@@ -100,6 +102,7 @@ def test_errors(task):
 
 
 @pytest.mark.parametrize("opt", [None, optax.lbfgs()], ids=["adam", "lbfgs"])
+@pytest.mark.slow
 def test_refine_resumable_interrupted_and_resumed_equals_one_run(opt, tmp_path):
     """Chunks + checkpoint + resume give `refine`'s result bit for bit; progress is reported."""
     kw = dict(optimizer=opt, max_steps=120, tol=1e-14, gtol=1e-9, patience=20)

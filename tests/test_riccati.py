@@ -47,6 +47,7 @@ SHAPES = [(1, 1), (2, 1), (4, 2), (8, 1), (8, 3)]
 
 @settings(max_examples=20, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1), shape=st.sampled_from(SHAPES), cross=st.booleans())
+@pytest.mark.slow
 def test_care_dare_match_scipy_hypothesis(seed, shape, cross):
     n, m = shape
     A, B, Q, R, S = _random_system(seed, n, m)
@@ -71,6 +72,7 @@ def _sea_lqi():
     return A, B
 
 
+@pytest.mark.slow
 def test_vmapped_batch_of_10000_designs():
     A, B = _sea_lqi()
     rng = np.random.default_rng(0)
@@ -94,6 +96,7 @@ def test_vmapped_batch_of_10000_designs():
         assert _rel(sol.X[i], Xs) < REL
 
 
+@pytest.mark.slow
 def test_newton_polish_and_linsolve_variants_agree():
     A, B = _sea_lqi()
     Q, R = 100 * np.eye(5), np.array([[1e-6]])
@@ -144,6 +147,7 @@ def _fd_check(fn_jax, fn_np, args, sym, h=1e-6, tol=1e-6):
         assert np.abs(np.asarray(g) - fd).max() < tol * scale, i
 
 
+@pytest.mark.slow
 def test_care_gradients_match_finite_differences():
     A, B, Q, R, S = _random_system(1, 4, 2)
 
@@ -159,6 +163,7 @@ def test_care_gradients_match_finite_differences():
     _fd_check(f, f_np, [A, B, Q, R, S], sym=[False, False, True, True, False])
 
 
+@pytest.mark.slow
 def test_dare_gradients_match_finite_differences():
     A, B, Q, R, S = _random_system(2, 3, 2, discrete=True)
 
@@ -174,6 +179,7 @@ def test_dare_gradients_match_finite_differences():
     _fd_check(f, f_np, [A, B, Q, R, S], sym=[False, False, True, True, False])
 
 
+@pytest.mark.slow
 def test_vmap_of_grad_matches_finite_differences():
     A, B = _sea_lqi()
 
@@ -232,6 +238,7 @@ def test_no_convergence_raises():
         care(A, B, np.eye(5), np.array([[1e-6]]), max_iter=2)
 
 
+@pytest.mark.slow
 def test_failing_design_inside_vmap_is_flagged():
     def one(a, r):
         return care(jnp.array([[a]]), jnp.array([[1.0]]), jnp.eye(1), r[None, None], throw=False)
@@ -314,6 +321,7 @@ def test_dare_newton_refinement_on_ill_conditioned_problem():
     assert _rel(sol.X, Xs) < _rel(raw.X, Xs)
 
 
+@pytest.mark.slow
 def test_gauss_jordan_keeps_digits_with_large_pivots():
     # the small solves (`R + B^T X B`, `R^-1`, the doubling's `I + G H`) of badly scaled
     # problems: a swap or a normalisation by differences lost eps * |pivot| relative
@@ -360,6 +368,7 @@ def _closed_loop_stable(A, B, K, discrete=False):
     return bool(np.all(np.abs(ev) < 1)) if discrete else bool(np.all(ev.real < 0))
 
 
+@pytest.mark.slow
 def test_care_stable_flag_is_computed_after_the_newton_polish():
     # one sign step only: the sign iterate fails the subspace certificate, the Newton
     # polish reaches the stabilising solution (residual ~1e-17): `stable` must say so
@@ -378,6 +387,7 @@ def test_care_stable_flag_is_computed_after_the_newton_polish():
     assert not bool(care(A, B, Q, R, max_iter=1, newton_steps=0, throw=False).stable)
 
 
+@pytest.mark.slow
 def test_stable_flag_agrees_with_eigenvalues_of_returned_gain():
     # over a batch of random designs and truncated iterations, `stable` never claims a
     # stable closed loop that is not (the certificate may only err on the safe side)

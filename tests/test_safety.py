@@ -33,6 +33,7 @@ def loop():
     return ctrl, res, (Acl, Bw[:, 0], c)
 
 
+@pytest.mark.slow
 def test_bandwidth_matches_python_control(loop):
     _, _, (A, b, c) = loop
     bw = float(seajax.bandwidth(A, b, c))
@@ -48,6 +49,7 @@ def test_bandwidth_first_order_closed_form():
     assert abs(bw - exact) <= 1e-10 * exact
 
 
+@pytest.mark.slow
 def test_bandwidth_gradient_matches_finite_difference():
     def bw(a):
         A = jnp.array([[0.0, 1.0], [-(a**2), -1.2 * a]])
@@ -59,6 +61,7 @@ def test_bandwidth_gradient_matches_finite_difference():
     assert abs(g - fd) <= 1e-6 * abs(fd)
 
 
+@pytest.mark.slow
 def test_report_values_against_numpy(loop):
     ctrl, res, cl = loop
     rep = seajax.safety_report(res, P, closed_loop=cl)
@@ -135,6 +138,7 @@ def test_select_safe_never_returns_unsafe_silently(loop):
         seajax.select_safe(jnp.array([1.0, 2.0]), reps)
 
 
+@pytest.mark.slow
 def test_saturation_on_the_stepper_is_a_force_violation():
     ctrl = seajax.sea_lqr(P, Q0, R0, include_rotor=True)
     ts = jnp.linspace(0.0, 0.3, 151)
@@ -148,6 +152,7 @@ def test_saturation_on_the_stepper_is_a_force_violation():
     assert "force" in rep.violations
 
 
+@pytest.mark.slow
 def test_is_hurwitz_matches_eigenvalues():
     from seajax._control.structure import is_hurwitz
 

@@ -52,6 +52,7 @@ SAFE_LOG_DIAG = [0.12991606, 0.69978968, 0.85834138, 2.21606206, 5.78726766, 2.7
     pytest.param("paper", [2.0, 40.0], marks=pytest.mark.slow),
     pytest.param("log_diag", SAFE_LOG_DIAG, marks=pytest.mark.slow),
 ])
+@pytest.mark.slow
 def test_fast_fitness_against_the_adaptive_reference(par, p):
     """RK4 in lock step (0.1 ms) against Tsit5 at rtol 1e-10 on the same sampled loop."""
     task = pso_lqr_task(plant="stepper", parametrisation=par)
@@ -60,6 +61,7 @@ def test_fast_fitness_against_the_adaptive_reference(par, p):
     assert_close(J, _reference_cost(task, K), rtol=1e-4, atol=0)
 
 
+@pytest.mark.slow
 def test_the_safe_design_is_safe():
     task = pso_lqr_task(plant="stepper", parametrisation="log_diag")
     J, m, ok = eqx.filter_jit(lambda t, p: t.evaluate(p))(task, jnp.array(SAFE_LOG_DIAG))

@@ -39,6 +39,7 @@ def gains():
 SIX = jnp.array(list(TABLE) + [[30.0, 100.0], [1.5, 5.0]], dtype=float)
 
 
+@pytest.mark.slow
 def test_reference_values_fast_and_general_paths(task, fast, general, gains):
     got_fast = np.asarray(fast(task, SIX))
     got_gen = np.asarray(general(task, SIX))
@@ -62,6 +63,7 @@ def test_gain_depends_only_on_the_ratio_q_over_r(task, fast, gains):
     np.testing.assert_allclose(f[3:], f[3], rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_fast_path_agrees_with_general_path_in_both_parametrisations(task, fast, general):
     P = jr.uniform(jr.PRNGKey(0), (6, 2), minval=1.0, maxval=100.0)
     np.testing.assert_allclose(np.asarray(fast(task, P)), np.asarray(general(task, P)), rtol=1e-8)
@@ -70,6 +72,7 @@ def test_fast_path_agrees_with_general_path_in_both_parametrisations(task, fast,
     np.testing.assert_allclose(np.asarray(fast(tl, L)), np.asarray(general(tl, L)), rtol=1e-7)
 
 
+@pytest.mark.slow
 def test_large_log_diag_swarm_has_no_spurious_failures(task, general):
     """The sweep fails some badly scaled designs; `linsolve="auto"` re-solves them."""
     tl = task.with_parametrisation("log_diag")
@@ -87,6 +90,7 @@ def test_large_log_diag_swarm_has_no_spurious_failures(task, general):
     np.testing.assert_allclose(auto[idx][fin], ref[fin], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_small_log_diag_swarm_scores_like_the_general_path(task, fast, general):
     """A swarm below 64 particles, with designs the unpivoted sweep fails: `fitness_batch`
     and `fitness` give `+inf` for the same designs and agree on the others (once, the
@@ -103,6 +107,7 @@ def test_small_log_diag_swarm_scores_like_the_general_path(task, fast, general):
     np.testing.assert_allclose(got, ref, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_diffrax_closed_loop_agrees_with_exact_cost(task):
     K = task.gain(jnp.array([3.0, 10.0])).K
     exact = float(task.cost(K))
@@ -116,6 +121,7 @@ def test_failed_design_scores_inf(task, fast, general):
     assert np.all(np.asarray(fast(broken, SIX)) == np.inf)
 
 
+@pytest.mark.slow
 def test_paper_pso_reaches_the_ridge_and_beats_default(task, fast):
     lo, hi = task.bounds
     r = seajax.pso(

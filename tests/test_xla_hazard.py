@@ -40,6 +40,7 @@ def _run(env):
     )
 
 
+@pytest.mark.slow
 def test_import_seajax_sets_flag_and_batched_lapack_calls_finish():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     try:
@@ -107,6 +108,7 @@ print(held, freed, again == float(jax.jit(fns[0].__wrapped__)(jnp.ones((3, 3)))[
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs Linux's /proc")
+@pytest.mark.slow
 def test_release_compiled_code_frees_the_mappings_of_compiled_programs():
     # compiled programs each hold memory mappings until JAX's caches drop them; a process
     # that keeps thousands reaches `vm.max_map_count` and crashes inside XLA's compiler

@@ -42,7 +42,7 @@ from .._control.controller import TRACKED_OUTPUT, SampledStateFeedback
 from .._control.scenario import ForearmLoad, Scenario, StepReference
 from .._design.safety import SafetyLimits, SafetyReport, envelope_report, safety_report
 from .._params import SEAParams
-from .._plant.linear import linear_model
+from .._plant.linear import _matrices, linear_model
 from .._plant.patient import Patient
 from .._plant.stepper import stall_force
 from .constraints import feasibility_fitness, violation
@@ -136,8 +136,11 @@ class StepperTask(eqx.Module):
     def design_loop(self, K: Float[Array, "1 5"]):
         """`(A_cl, b_r, c_y)`: the loop's linearisation with the patient (inertia, damping
         and stiffness on the output plate), reference column and output row."""
+        # the drive and the patient were checked when the task was made (`stepper_task`,
+        # `Patient`): no run-time checks in the compiled fitness (`lqi_loop`)
         return lqi_loop(self.patient.load(self.params), K, include_rotor=True,
-                        ground_stiffness=self.patient.reflected_stiffness)  # fmt: skip
+                        ground_stiffness=self.patient.reflected_stiffness,
+                        check=False)  # fmt: skip
 
     def report(
         self, K: Float[Array, "1 5"], result: ClosedLoopResult | None = None
@@ -219,16 +222,24 @@ class StepperTask(eqx.Module):
         return self.fitness_of(*self.evaluate_batch(P))
 
 
-def lqi_loop(params: SEAParams, K, *, include_rotor: bool, ground_stiffness=0.0):
+def lqi_loop(params: SEAParams, K, *, include_rotor: bool, ground_stiffness=0.0, check=True):
     """`(A_cl, b_r, c_y)` of the LQI loop `u = -K [x; xi]`, `xi' = x2 - r`, on
     `linear_model(params, include_rotor)` with an optional stiffness from the output plate
-    to ground (N/m, a patient's): the closed-loop matrix, reference column, output row."""
-    lm = linear_model(params, include_rotor=include_rotor)
-    A = lm.A.at[3, 2].add(-ground_stiffness / params.m_out)
+    to ground (N/m, a patient's): the closed-loop matrix, reference column, output row.
+    `check=False` skips `linear_model`'s checks of traced fields: for callers whose
+    `params` were checked when they were made, so that the compiled program holds no
+    run-time check (a host callback, which also keeps it out of JAX's persistent cache)."""
+    if check:
+        lm = linear_model(params, include_rotor=include_rotor)
+        A, B_u = lm.A, lm.B_control
+    else:
+        A, B = _matrices(params, include_rotor)
+        B_u = B[:, :1]
+    A = A.at[3, 2].add(-ground_stiffness / params.m_out)
     dt = A.dtype
     C = TRACKED_OUTPUT.astype(dt)
     Aa = jnp.block([[A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
-    Ba = jnp.concatenate([lm.B_control, jnp.zeros((1, 1), dt)])
+    Ba = jnp.concatenate([B_u, jnp.zeros((1, 1), dt)])
     return Aa - Ba @ K, jnp.zeros(5, dt).at[4].set(-1.0), jnp.zeros(5, dt).at[2].set(1.0)
 
 

@@ -42,6 +42,25 @@ def test_reproduce_quick_writes_every_section(quick_run):
     assert cfg["plant"] == default_config()["plant"]
 
 
+def test_reproduce_chosen_stages_write_their_sections(tmp_path):
+    # the fast tier's check of the report pipeline: two cheap stages, written atomically
+    from seajax._report.pipeline import reproduce
+
+    lines = []
+    ctx = reproduce(out_dir=tmp_path / "out", quick=True, progress=lines.append,
+                    stages=["plant", "controllability"])  # fmt: skip
+    assert [name for name, _ in ctx.sections] == [
+        "Plant: the linear model (Eqs. 12-20)", "Controllability (Eq. 26)"]
+    assert lines[0] == "[1/2] plant ..." and lines[-1].startswith("[2/2] controllability done")
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "## Plant: the linear model (Eqs. 12-20)" in report and "## Run time" in report
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert set(res["timings_s"]) == {"plant", "controllability"}
+    assert res["results"]["controllability"]
+    with pytest.raises(ValueError, match="unknown stage"):
+        reproduce(stages=["plant", "tabel7"])
+
+
 def test_config_defaults_round_trip(capsys):
     assert cli.main(["config", "--defaults"]) == 0
     text = capsys.readouterr().out

@@ -121,6 +121,69 @@ def test_simulate_command(tmp_path, capsys):
     assert cli.main(["config"]) == 2
 
 
+def _two_state_records(tmp_path):
+    """An estimation and a validation record of one noise-free 2-input, 2-output system."""
+    import numpy as np
+
+    A = np.array([[0.8, 0.1], [-0.2, 0.7]])
+    B = np.array([[0.5, 0.0], [0.1, 0.3]])
+    paths = []
+    for name, seed in (("est.csv", 0), ("val.csv", 1)):
+        u = np.random.default_rng(seed).standard_normal((300, 2))
+        x, y = np.zeros(2), []
+        for k in range(300):
+            y.append([x[0] + 0.1 * x[1], x[1]])
+            x = A @ x + B @ u[k]
+        path = tmp_path / name
+        np.savetxt(path, np.column_stack([u, y]), delimiter=",", header="u1,u2,y1,y2",
+                   comments="")  # fmt: skip
+        paths.append(path)
+    return paths
+
+
+def test_identify_scores_on_a_separate_validation_record(tmp_path, capsys):
+    est, val = _two_state_records(tmp_path)
+    out = tmp_path / "scores.json"
+    rc = cli.main(["identify", str(est), "--validate", str(val), "--inputs", "u1,u2",
+                   "--outputs", "y1", "--outputs", "y2", "--ts", "0.1", "--model", "arx",
+                   "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert text.startswith("scores on val.csv")
+    assert "free-run / x0 estimated" in text  # every score names horizon and initial state
+    scores = json.loads(out.read_text())
+    free = scores["arx"]["free-run"]
+    # scored on all of the validation record but its first 10 samples (the x0 fit)
+    assert free["n_scored"] == 290
+    fits = [free["outputs"][y]["fit"] for y in ("y1", "y2")]
+    assert min(fits) > 99.9, fits  # a noise-free linear system, recovered exactly
+
+
+@pytest.mark.parametrize("extra, fragment", [
+    (["--inputs", "u1,u1"], "--inputs: u1 given twice"),
+    (["--inputs", "u1,"], "--inputs: an empty name"),
+    (["--model", "arx,foo"], "--model: unknown family foo"),
+    (["--model", "all,arx"], "--model: 'all' stands alone"),
+    (["--time", "u2"], "--time COLUMN or --ts SECONDS, not both"),
+    (["--validate", "VAL_MISSING"], "--validate: data file not found"),
+    (["--validate", "EST"], "is the estimation record itself"),
+    (["--validate", "VAL_BAD"], "val_bad.csv: column 'y1' not found"),
+])  # fmt: skip
+def test_identify_option_errors_name_the_flag_or_file(extra, fragment, tmp_path, capsys):
+    est, val = _two_state_records(tmp_path)
+    bad = tmp_path / "val_bad.csv"
+    bad.write_text(val.read_text().replace("u1,u2,y1,y2", "u1,u2,z1,y2", 1))
+    swap = {"VAL_MISSING": str(tmp_path / "nope.csv"), "EST": str(est), "VAL_BAD": str(bad)}
+    extra = [swap.get(a, a) for a in extra]
+    base = {"--inputs": "u1", "--outputs": "y1", "--ts": "0.1", "--model": "arx"}
+    for flag in ("--inputs", "--model"):
+        if flag in extra:
+            base.pop(flag)
+    argv = ["identify", str(est), *[a for kv in base.items() for a in kv], *extra]
+    assert cli.main(argv) == 2
+    assert fragment in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_identify_command_and_its_errors(tmp_path, capsys):
     csv = tmp_path / "rec.csv"
@@ -147,9 +210,9 @@ def test_identify_command_and_its_errors(tmp_path, capsys):
     rc = cli.main(["identify", str(tmp_path / "none.csv"), "-u", "u", "-y", "y", "--dt", "1"])
     assert rc == 2 and "data file not found" in capsys.readouterr().err
     rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y"])
-    assert rc == 2 and "--time COLUMN or --dt SECONDS" in capsys.readouterr().err
+    assert rc == 2 and "--time COLUMN or --ts SECONDS" in capsys.readouterr().err
     rc = cli.main(["identify", str(csv), "-u", "u", "-y", "y", "--dt", "1", "--models", "gp"])
-    assert rc == 2 and "`models` must be a non-empty subset" in capsys.readouterr().err
+    assert rc == 2 and "--model: unknown family gp" in capsys.readouterr().err
 
 
 STEPPER_KEYS = {"K", "Q", "R", "safe", "violations", "stepper_ise", "bryson_stepper_ise",

@@ -54,20 +54,3 @@ def _stay_under_the_map_cap():
     yield
     release_compiled_code()
 
-
-# The longest files first: `--dist loadfile --no-loadscope-reorder` hands whole files to
-# the two workers in collection order, and a long file dealt last keeps one worker busy
-# while the other idles (about 200 s of a full run, when the notebooks came last). The
-# order of the longest files in worker-seconds of a full run (415 s for the notebooks down
-# to 55 s); the other files follow in their usual order.
-LONGEST_FIRST = (
-    "test_notebooks.py", "test_cli.py", "test_stepper_task.py", "test_tune_task.py",
-    "test_pso_options.py", "test_linalg.py", "test_riccati.py", "test_bad_inputs_control.py",
-    "test_closed_loop.py", "test_lqr_batched.py", "test_refine.py", "test_controller.py",
-    "test_exact_cost.py", "test_codesign.py",
-)  # fmt: skip
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable: files stay whole

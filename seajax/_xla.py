@@ -65,14 +65,17 @@ def ensure_safe_xla_flags() -> bool:
 
 
 MAP_COUNT_FRACTION = 0.5  # release compiled code above this share of `vm.max_map_count`
+# Linux's interfaces (procfs), not files of any machine: the cap and this process's mappings
+_PROC_MAP_CAP = os.path.join(os.sep, "proc", "sys", "vm", "max_map_count")
+_PROC_SELF_MAPS = os.path.join(os.sep, "proc", "self", "maps")
 
 
 def _map_counts() -> tuple[int, int] | None:
     """(mappings of this process, the kernel's cap), or `None` where /proc does not tell."""
     try:
-        with open("/proc/sys/vm/max_map_count") as f:
+        with open(_PROC_MAP_CAP) as f:
             cap = int(f.read())
-        with open("/proc/self/maps", "rb") as f:
+        with open(_PROC_SELF_MAPS, "rb") as f:
             used = sum(1 for _ in f)
     except (OSError, ValueError):
         return None

@@ -206,14 +206,11 @@ def cmd_identify(args) -> int:
 
     import jax.random as jr
 
-    from .ident import identify
-    from .ident._identify import MODEL_FAMILIES
+    from .ident import MODEL_FAMILIES, identify
 
     if args.json:
         check_output_file(args.json, what="--json")
-    path = Path(args.data)
-    if not path.is_file():
-        raise UsageError(f"data file not found: {path}")
+    path = _record_path(args.data, "")
     if args.time is None and args.dt is None:
         raise UsageError("give the sampling: --time COLUMN or --ts SECONDS")
     if args.time is not None and args.dt is not None:
@@ -232,9 +229,7 @@ def cmd_identify(args) -> int:
                          "or all")  # fmt: skip
     second = None
     if args.validate is not None:
-        second = Path(args.validate)
-        if not second.is_file():
-            raise UsageError(f"--validate: data file not found: {second}")
+        second = _record_path(args.validate, "--validate: ")
         if second.resolve() == path.resolve():
             raise UsageError(f"--validate: {second} is the estimation record itself; give a "
                              "separate record (or leave --validate out to score on a "
@@ -267,13 +262,24 @@ def _columns(values, flag) -> list[str]:
     return names
 
 
+RECORD_TYPES = (".csv", ".npz", ".mat")
+
+
+def _record_path(name: str, flag: str) -> Path:
+    """The path of a record named on the command line (`flag` prefixes the messages)."""
+    path = Path(name)
+    if not path.is_file():
+        raise UsageError(f"{flag}data file not found: {path}")
+    if path.suffix.lower() not in RECORD_TYPES:
+        raise UsageError(f"{flag}{path}: unknown file type {path.suffix!r}; use .csv, .npz "
+                         "or .mat")  # fmt: skip
+    return path
+
+
 def _load_record(path: Path, inputs, outputs, args):
     from .ident import load_csv, load_mat, load_npz
 
-    loaders = {".csv": load_csv, ".npz": load_npz, ".mat": load_mat}
-    loader = loaders.get(path.suffix.lower())
-    if loader is None:
-        raise UsageError(f"{path}: unknown file type {path.suffix!r}; use .csv, .npz or .mat")
+    loader = dict(zip(RECORD_TYPES, (load_csv, load_npz, load_mat)))[path.suffix.lower()]
     return loader(path, inputs=inputs, outputs=outputs, time=args.time, dt=args.dt)
 
 

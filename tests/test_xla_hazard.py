@@ -13,6 +13,8 @@ import sys
 
 import pytest
 
+from seajax._xla import _map_counts
+
 SCRIPT = r"""
 import os
 import seajax  # must come first: it sets XLA_FLAGS before JAX starts its backend
@@ -107,7 +109,7 @@ print(held, freed, again == float(jax.jit(fns[0].__wrapped__)(jnp.ones((3, 3)))[
 """
 
 
-@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="needs Linux's /proc")
+@pytest.mark.skipif(_map_counts() is None, reason="needs Linux's /proc")
 @pytest.mark.slow
 def test_release_compiled_code_frees_the_mappings_of_compiled_programs():
     # compiled programs each hold memory mappings until JAX's caches drop them; a process

@@ -190,11 +190,9 @@ class StateFeedback(_StateFeedbackSensors, AbstractContinuousController):
     C_int: Float[Array, "n_i n_x"]
     design: LQRResult | None = None
 
-
     def __call__(self, x, xi, r):
         s = jnp.concatenate([x, xi])
         return -self.K @ s + self.k_r * r
-
 
     def output(self, c, y, r):
         return self(y[:4], c, r)
@@ -241,8 +239,6 @@ class SampledStateFeedback(_StateFeedbackSensors, AbstractDiscreteController):
         """The sampled form of a continuous `StateFeedback` (same gains)."""
         return cls(K=controller.K, k_r=controller.k_r, C_int=controller.C_int, dt=dt,
                    u_max=u_max)  # fmt: skip
-
-
 
     def step(self, c, y, r):
         v = -self.K @ jnp.concatenate([y[:4], c]) + self.k_r * r

@@ -17,13 +17,9 @@ _one = jax.jit(lambda p, k, noise_std: seajax.design_pipeline(
     p, key=k, n_samples=N_SAMPLES, n_iters=N_ITERS, noise_std=noise_std))  # fmt: skip
 
 
-def _run(params, key, noise_std):
-    return _one(params, key, noise_std)
-
-
 def test_noise_free_identification_is_exact_and_the_costs_agree():
     params = seajax.SEAParams()
-    res = _run(params, jr.PRNGKey(0), 0.0)
+    res = _one(params, jr.PRNGKey(0), 0.0)
     lm = seajax.linear_model(params)
     # exact data: the least-squares model and its matrix logarithm recover the plant
     assert float(res.model_error) < 1e-8, float(res.model_error)
@@ -50,7 +46,7 @@ def test_vmap_over_designs_equals_one_by_one_and_noise_shows_as_model_error():
         p, key=k, n_samples=N_SAMPLES, n_iters=N_ITERS, noise_std=1e-6)))  # fmt: skip
     batch = run(designs, keys)
     for i in range(2):
-        one = _run(jax.tree_util.tree_map(lambda x: x[i], designs), keys[i], 1e-6)
+        one = _one(jax.tree_util.tree_map(lambda x: x[i], designs), keys[i], 1e-6)
         assert_close(np.asarray(batch.best_position[i]), np.asarray(one.best_position),
                      rtol=1e-9, atol=0)  # fmt: skip
         assert_rel_close(float(batch.cost_true[i]), float(one.cost_true), rtol=1e-9)

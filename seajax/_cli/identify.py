@@ -1,0 +1,113 @@
+"""`seajax identify`: every model family on a measured record, scored on validation data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._io import atomic_write_text, check_output_file
+from .common import UsageError
+
+
+def add_parser(sub) -> None:
+    """`seajax identify`: its options."""
+    i = sub.add_parser("identify", help="identify a model from a CSV, NPZ or MAT record")
+    i.add_argument("data", help="the estimation record: .csv (header row), .npz or .mat")
+    i.add_argument("--validate", metavar="DATA2", default=None,
+                   help="a second record (same columns) on which every score is computed; "
+                        "DATA is then split 85/15 for fitting and early stopping")
+    i.add_argument("--inputs", "--input", "-u", dest="inputs", action="append", required=True,
+                   metavar="COLS", help="input columns, comma-separated (or repeat the flag)")
+    i.add_argument("--outputs", "--output", "-y", dest="outputs", action="append",
+                   required=True, metavar="COLS",
+                   help="output columns, comma-separated (or repeat the flag)")
+    i.add_argument("--time", default=None, help="time column (s), checked for uniform sampling")
+    i.add_argument("--ts", "--dt", dest="dt", type=float, default=None, metavar="SECONDS",
+                   help="sample time (s), without --time")
+    i.add_argument("--model", "--models", dest="models", default="all", metavar="FAMILIES",
+                   help="comma-separated families among ss, arx, armax, nn, or all (default)")
+    i.add_argument("--epochs", type=int, default=3000, help="network training epochs")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--json", default=None, help="write the scores as JSON to this file")
+    i.set_defaults(func=cmd_identify)
+
+
+def cmd_identify(args) -> int:
+    import json
+
+    import jax.random as jr
+
+    from ..ident import MODEL_FAMILIES, identify
+
+    if args.json:
+        check_output_file(args.json, what="--json")
+    path = _record_path(args.data, "")
+    if args.time is None and args.dt is None:
+        raise UsageError("give the sampling: --time COLUMN or --ts SECONDS")
+    if args.time is not None and args.dt is not None:
+        raise UsageError("give the sampling once: --time COLUMN or --ts SECONDS, not both")
+    inputs = _columns(args.inputs, "--inputs")
+    outputs = _columns(args.outputs, "--outputs")
+    models = _columns([args.models], "--model")
+    if "all" in models:
+        if len(models) > 1:
+            raise UsageError(f"--model: 'all' stands alone; got {args.models!r}")
+        models = list(MODEL_FAMILIES)
+    unknown = [m for m in models if m not in MODEL_FAMILIES]
+    if unknown:
+        raise UsageError(f"--model: unknown famil{'y' if len(unknown) == 1 else 'ies'} "
+                         f"{', '.join(unknown)}; choose among {', '.join(MODEL_FAMILIES)} "
+                         "or all")  # fmt: skip
+    second = None
+    if args.validate is not None:
+        second = _record_path(args.validate, "--validate: ")
+        if second.resolve() == path.resolve():
+            raise UsageError(f"--validate: {second} is the estimation record itself; give a "
+                             "separate record (or leave --validate out to score on a "
+                             "held-back block)")  # fmt: skip
+    try:
+        data = _load_record(path, inputs, outputs, args)
+        validation = None if second is None else _load_record(second, inputs, outputs, args)
+        res = identify(data, validation, key=jr.PRNGKey(args.seed), models=models,
+                       nn_epochs=args.epochs)  # fmt: skip
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    where = (f"on {second.name}" if second is not None
+             else "on the held-back last 15 % of the record")  # fmt: skip
+    print(f"scores {where}")
+    print(res.table())
+    if args.json:
+        atomic_write_text(args.json, json.dumps(res.scores(), indent=2, allow_nan=False))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _columns(values, flag) -> list[str]:
+    """Comma-separated (and repeated) column or family names, in order, each once."""
+    names = [c.strip() for v in values for c in v.split(",")]
+    if any(not c for c in names):
+        raise UsageError(f"{flag}: an empty name in {','.join(values)!r}")
+    twice = sorted({c for c in names if names.count(c) > 1})
+    if twice:
+        raise UsageError(f"{flag}: {', '.join(twice)} given twice")
+    return names
+
+
+RECORD_TYPES = (".csv", ".npz", ".mat")
+
+
+def _record_path(name: str, flag: str) -> Path:
+    """The path of a record named on the command line (`flag` prefixes the messages)."""
+    path = Path(name)
+    if not path.is_file():
+        raise UsageError(f"{flag}data file not found: {path}")
+    if path.suffix.lower() not in RECORD_TYPES:
+        raise UsageError(f"{flag}{path}: unknown file type {path.suffix!r}; use .csv, .npz "
+                         "or .mat")  # fmt: skip
+    return path
+
+
+def _load_record(path: Path, inputs, outputs, args):
+    from ..ident import load_csv, load_mat, load_npz
+
+    loader = dict(zip(RECORD_TYPES, (load_csv, load_npz, load_mat)))[path.suffix.lower()]
+    return loader(path, inputs=inputs, outputs=outputs, time=args.time, dt=args.dt)

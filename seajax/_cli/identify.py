@@ -28,6 +28,10 @@ def add_parser(sub) -> None:
     i.add_argument("--epochs", type=int, default=3000, help="network training epochs")
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--json", default=None, help="write the scores as JSON to this file")
+    i.add_argument("--save", default=None, metavar="FILE",
+                   help="write the fitted models, their scores and the data's names, units "
+                        "and sample time to this .npz file (seajax.ident.load_model reads it; "
+                        "no pickle); the best free run is the file's chosen model")
     i.set_defaults(func=cmd_identify)
 
 
@@ -36,10 +40,14 @@ def cmd_identify(args) -> int:
 
     import jax.random as jr
 
-    from ..ident import MODEL_FAMILIES, identify
+    from ..ident import MODEL_FAMILIES, identify, save_models
 
     if args.json:
         check_output_file(args.json, what="--json")
+    if args.save:
+        if Path(args.save).suffix.lower() != ".npz":
+            raise UsageError(f"--save: the model file must end in .npz; got {args.save}")
+        check_output_file(args.save, what="--save")
     path = _record_path(args.data, "")
     if args.time is None and args.dt is None:
         raise UsageError("give the sampling: --time COLUMN or --ts SECONDS")
@@ -78,6 +86,17 @@ def cmd_identify(args) -> int:
     if args.json:
         atomic_write_text(args.json, json.dumps(res.scores(), indent=2, allow_nan=False))
         print(f"wrote {args.json}")
+    if args.save:
+        best = res.best()
+        chosen = best if best is not None else next(iter(res.models))
+        save_models(
+            args.save, res.models, chosen=chosen, dt=data.dt, input_names=data.input_names,
+            output_names=data.output_names, input_units=data.input_units,
+            output_units=data.output_units, scores=res.scores(), orders=res.orders,
+            source=path.name, validation_source=res.validation_source,
+        )  # fmt: skip
+        why = "best free run" if best is not None else "no free run scored; the first family"
+        print(f"wrote {args.save} ({', '.join(res.models)}; chosen: {chosen}, {why})")
     return 0
 
 

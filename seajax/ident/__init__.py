@@ -4,8 +4,9 @@ Data (`IOData`, loaders, `split`, excitation signals, `sea_dataset`), linear
 identifiers (`n4sid` subspace state space with noise gain, `arx`, `armax`,
 `select_order`), the neural identifiers (`nn`: static 2-15-2 or NARX, trained by
 Levenberg-Marquardt or Adam; `nss`: a two-tank neural state space with monotone
-outflow networks), evaluation (`compare`, metrics) and the paper's model
-comparison (`paper_table6`, `plot_comparison`); checks of what a record can identify
+outflow networks), evaluation (`compare`, metrics), identified models saved and
+loaded (`save_models`, `load_model`: NPZ, no pickle) and the paper's model comparison
+(`paper_table6`, `plot_comparison`); checks of what a record can identify
 (`excitation_order` and the `IdentificationWarning` categories that `identify` issues).
 Linear algebra that runs once per data set (QR/SVD/least squares of N4SID and ARX) is
 NumPy/SciPy; everything that is differentiated or iterated (ARMAX prediction-error
@@ -67,6 +68,12 @@ from ._paper import Table6Result as Table6Result
 from ._paper import paper_figures as paper_figures
 from ._paper import paper_table6 as paper_table6
 from ._paper import plot_comparison as plot_comparison
+from ._saved import MODEL_FILE_FORMAT as MODEL_FILE_FORMAT
+from ._saved import ModelFileError as ModelFileError
+from ._saved import SavedModels as SavedModels
+from ._saved import load_model as load_model
+from ._saved import load_models as load_models
+from ._saved import save_models as save_models
 from ._signals import chirp as chirp
 from ._signals import multisine as multisine
 from ._signals import prbs as prbs

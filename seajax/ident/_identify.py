@@ -67,7 +67,7 @@ class IdentifyResult(eqx.Module):
     "checked_up_to": k, "needed": {family: order}, "why": {family: str}, "block": str}`);
     `warnings`: every warning `identify` issued, as `"Category: message"`;
     `family_warnings`: those that concern each family. `table()`: plain text with all of
-    it; `scores()`: JSON-safe plain Python.
+    it; `scores()`: JSON-safe plain Python; `best()`: the family of the best free run.
     """
 
     models: dict
@@ -116,6 +116,17 @@ class IdentifyResult(eqx.Module):
             lines.append("warnings:")
             lines += [f"  {w}" for w in self.warnings]
         return "\n".join(lines)
+
+    def best(self) -> str | None:
+        """The family whose free run on the validation data is best: the lowest RMSE over
+        each output's standard deviation (`nrmse_std`), averaged over the outputs; `None`
+        when no family has that score defined (e.g. every simulation diverged)."""
+        best, best_v = None, np.inf
+        for fam, c in self.free_run.items():
+            vals = [c.scores.value("nrmse_std", i) for i in range(len(c.scores.output_names))]
+            if vals and all(v is not None for v in vals) and np.mean(vals) < best_v:
+                best, best_v = fam, float(np.mean(vals))
+        return best
 
     def scores(self) -> dict:
         """`{family: {"free-run": ..., "1-step": ..., "orders", "excitation", "warnings"}}`.

@@ -5,6 +5,7 @@
     seajax config --defaults
     seajax tune      [--preset paper | --config FILE] [--plant linear|stepper] [--safe] ...
     seajax identify  DATA [--validate DATA2] --inputs COLS --outputs COLS ...
+    seajax sweep     [--preset paper | --config FILE] --swarms S [--processes N] ...
 
 Exit status: 0 on success, 2 for a bad argument, configuration key, file or column (the
 message names it), 1 for any other failure. Outputs are written atomically: nothing
@@ -18,6 +19,7 @@ import math
 import sys
 
 from ._cli import identify as _cmd_identify
+from ._cli import sweep as _cmd_sweep
 from ._cli import tune as _cmd_tune
 from ._cli.common import SimulationError, UsageError, load_cfg, setup_jax
 from ._io import OutputPathError, atomic_write_text, check_output_dir, check_output_file
@@ -138,6 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_simulate)
     _cmd_tune.add_parser(sub)
     _cmd_identify.add_parser(sub)
+    _cmd_sweep.add_parser(sub)
     return ap
 
 

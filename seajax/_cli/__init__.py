@@ -1,1 +1,2 @@
-"""The commands of `seajax.cli`, one module each (`tune`, `identify`); `common` is shared."""
+"""The commands of `seajax.cli`, one module each (`tune`, `identify`, `sweep`); `common`
+is shared."""

@@ -29,6 +29,7 @@ import abc
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._params import SEAParams
@@ -47,7 +48,8 @@ __all__ = [
     "TRACKED_OUTPUT",
 ]
 
-TRACKED_OUTPUT = jnp.array([[0.0, 0.0, 1.0, 0.0]])  # y = x2, end-effector position (m)
+# y = x2, end-effector position (m); NumPy, so that importing seajax starts no JAX backend
+TRACKED_OUTPUT = np.array([[0.0, 0.0, 1.0, 0.0]])
 
 
 def _f(x):
@@ -274,7 +276,7 @@ def sea_lqr(
         )
     model = linear_model(params, include_rotor=include_rotor)
     A, Bu = model.A, model.B_control
-    C = TRACKED_OUTPUT.astype(A.dtype)
+    C = jnp.asarray(TRACKED_OUTPUT, A.dtype)
     R = jnp.atleast_2d(_f(R))
     if tracking == "integral":
         res = lqr(A, Bu, Q, R, integral_action=C, newton_steps=newton_steps, throw=throw)

@@ -180,7 +180,7 @@ def discretize_lqg(
     lm = linear_model(params, include_rotor=include_rotor)
     A, Bu = lm.A, lm.B_control
     Ad, Bd, _ = c2d(A, Bu, dt_f)
-    Ci = TRACKED_OUTPUT.astype(A.dtype)
+    Ci = jnp.asarray(TRACKED_OUTPUT, A.dtype)
     Q = _f(Q)
     R = jnp.atleast_2d(_f(R))
     if tracking == "integral":

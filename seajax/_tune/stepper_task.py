@@ -112,7 +112,7 @@ class StepperTask(eqx.Module):
 
     def controller(self, K: Float[Array, "1 5"]) -> SampledStateFeedback:
         return SampledStateFeedback(
-            K=K, k_r=jnp.zeros(1, K.dtype), C_int=TRACKED_OUTPUT.astype(K.dtype),
+            K=K, k_r=jnp.zeros(1, K.dtype), C_int=jnp.asarray(TRACKED_OUTPUT, K.dtype),
             dt=self.design.dt,
         )  # fmt: skip
 
@@ -188,7 +188,7 @@ class StepperTask(eqx.Module):
 
         def run(table):
             return lockstep(
-                params, K, TRACKED_OUTPUT.astype(K.dtype), table, self.ts, limits=self.limits,
+                params, K, jnp.asarray(TRACKED_OUTPUT, K.dtype), table, self.ts, limits=self.limits,
                 model="stepper", force_limit=self.force_limit, patient=patient,
                 substeps=self.substeps,
             )  # fmt: skip
@@ -237,7 +237,7 @@ def lqi_loop(params: SEAParams, K, *, include_rotor: bool, ground_stiffness=0.0,
         B_u = B[:, :1]
     A = A.at[3, 2].add(-ground_stiffness / params.m_out)
     dt = A.dtype
-    C = TRACKED_OUTPUT.astype(dt)
+    C = jnp.asarray(TRACKED_OUTPUT, dt)
     Aa = jnp.block([[A, jnp.zeros((4, 1), dt)], [C, jnp.zeros((1, 1), dt)]])
     Ba = jnp.concatenate([B_u, jnp.zeros((1, 1), dt)])
     return Aa - Ba @ K, jnp.zeros(5, dt).at[4].set(-1.0), jnp.zeros(5, dt).at[2].set(1.0)

@@ -124,7 +124,7 @@ def _evaluate(params, gains, scenario, ts, plant, loops):
     limits = SafetyLimits().resolve(params)
 
     def one(K, loop):
-        c_int = TRACKED_OUTPUT.astype(K.dtype)
+        c_int = jnp.asarray(TRACKED_OUTPUT, K.dtype)
         if plant == "linear":
             ctrl = StateFeedback(K=K, k_r=jnp.zeros(1, K.dtype), C_int=c_int)
             cl = closed_loop(params, ctrl, scenario, ts, model="linear")

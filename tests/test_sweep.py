@@ -1,0 +1,117 @@
+"""Many swarms over processes (`seajax sweep`, `seajax._tune.distributed.sweep_swarms`):
+seed order, resume from checkpoints, and two local jax.distributed processes (gloo on
+loopback) equal to one process bit for bit, also after one of them is killed."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import jax.random as jr
+import numpy as np
+import pytest
+
+import seajax
+from seajax import cli
+from seajax._tune.distributed import sweep_swarms
+from seajax._tune.options import PSOOptions
+
+
+@pytest.fixture(scope="module")
+def task():
+    return seajax.pso_lqr_task()
+
+
+def test_swarms_in_seed_order_equal_single_pso_runs_and_resume(task, tmp_path):
+    opts = PSOOptions(n_particles=6, n_iters=15, vectorized=True)
+    lo, hi = task.bounds
+    seeds = [3, 0, 5, 1, 2]
+    folder = tmp_path / "ck"
+    res = sweep_swarms(task.fitness_batch, lo, hi, seeds=seeds, options=opts, swarm_batch=1,
+                       chunk=2, checkpoint=folder)  # fmt: skip
+    assert res.chunks == 3 and res.resumed == 0
+    n_evals = 0
+    for i, s in enumerate(seeds):  # swarm i is the PSO from PRNGKey(seeds[i])
+        one = seajax.pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(s), options=opts)
+        np.testing.assert_array_equal(res.best_position[i], np.asarray(one.best_position))
+        assert res.best_fitness[i] == float(one.best_fitness)
+        n_evals += int(one.n_evaluations)
+    assert res.n_evaluations == n_evals
+    files = sorted((folder / "process-0-of-1").glob("chunk-*.npz"))
+    assert [f.name for f in files] == ["chunk-00000.npz", "chunk-00001.npz", "chunk-00002.npz"]
+    files[-1].unlink()  # as if killed during the last chunk
+    again = sweep_swarms(task.fitness_batch, lo, hi, seeds=seeds, options=opts, swarm_batch=1,
+                         chunk=2, checkpoint=folder)  # fmt: skip
+    assert again.resumed == 2
+    np.testing.assert_array_equal(again.best_fitness, res.best_fitness)
+    np.testing.assert_array_equal(again.best_position, res.best_position)
+    # another run in the same folder is refused, naming the field that differs
+    with pytest.raises(ValueError, match="seeds"):
+        sweep_swarms(task.fitness_batch, lo, hi, seeds=[0, 1, 2, 3, 4], options=opts,
+                     swarm_batch=1, chunk=2, checkpoint=folder)  # fmt: skip
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--swarms", "0"], "--swarms must be >= 1"),
+    (["--swarms", "2", "--chunk", "0"], "--chunk must be >= 1"),
+    (["--swarms", "2", "--processes", "2", "--process-id", "0"], "--processes starts the"),
+    (["--swarms", "2", "--iters", "0"], "--iters must be >= 1"),
+])  # fmt: skip
+def test_sweep_option_errors(argv, fragment, capsys):
+    assert cli.main(["sweep", "--preset", "paper", *argv]) == 2
+    assert fragment in capsys.readouterr().err
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sweep(*args, **kw):
+    cmd = [sys.executable, "-m", "seajax.cli", "sweep", "--preset", "paper", *map(str, args)]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
+    common = ["--swarms", 6, "--iters", 1500, "--chunk", 2, "--swarm-batch", 1]
+    ref = _sweep(*common, "--json", tmp_path / "one.json")
+    assert ref.wait(timeout=200) == 0, ref.stderr.read()
+    one = json.loads((tmp_path / "one.json").read_text())
+
+    # a cluster-style start (what every node of a job runs), then process 1 killed hard
+    ck = tmp_path / "ck"
+    addr = f"127.0.0.1:{_free_port()}"
+    procs = [_sweep(*common, "--json", tmp_path / "two.json", "--checkpoint", ck,
+                    "--coordinator", addr, "--num-processes", 2, "--process-id", i)
+             for i in range(2)]  # fmt: skip
+    first = ck / "process-1-of-2" / "chunk-00000.npz"
+    t0 = time.monotonic()
+    while not first.exists() and time.monotonic() - t0 < 200:
+        assert procs[1].poll() is None, procs[1].stderr.read()
+        time.sleep(0.01)
+    os.kill(procs[1].pid, signal.SIGKILL)
+    procs[0].kill()  # what `--processes` does when one of its processes dies
+    for p in procs:
+        p.wait(timeout=60)
+    assert not (tmp_path / "two.json").exists()
+    written = sorted(p.name for p in (ck / "process-1-of-2").glob("chunk-*.npz"))
+    assert written and len(written) < 3, written  # killed mid-way
+
+    # the same sweep again, started by --processes: resumes, and equals one process
+    again = _sweep(*common, "--json", tmp_path / "two.json", "--checkpoint", ck,
+                   "--processes", 2)  # fmt: skip
+    out, err = again.communicate(timeout=200)
+    assert again.returncode == 0, err
+    two = json.loads((tmp_path / "two.json").read_text())
+    assert two["n_processes"] == 2 and two["resumed_chunks"] >= 1, two
+    assert two["best_fitness"] == one["best_fitness"]  # bit for bit (JSON floats round-trip)
+    assert two["best_position"] == one["best_position"]
+    assert two["seeds"] == list(range(6)) and two["evaluations"] == one["evaluations"]
+    assert "chunks read back" in out
+    assert not ck.exists()  # removed after the complete run (the results are in the JSON)

@@ -115,3 +115,12 @@ def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
     assert two["seeds"] == list(range(6)) and two["evaluations"] == one["evaluations"]
     assert "chunks read back" in out
     assert not ck.exists()  # removed after the complete run (the results are in the JSON)
+
+
+def test_importing_seajax_starts_no_jax_backend():
+    # jax.distributed.initialize must run before the backend starts: importing seajax
+    # (or its command line) must not start it
+    code = ("import seajax, seajax.cli, seajax.ident, seajax._tune.distributed\n"
+            "import jax._src.xla_bridge as xb\n"
+            "assert not xb._backends, list(xb._backends)\n")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -6,12 +6,19 @@
     python benchmarks/_peers.py lqr_scipy N           # looping SciPy CARE + gain
     python benchmarks/_peers.py fitness_control N     # N single fitness evaluations
 
-Each prints one JSON line `{"time": s, "per_eval": s, "best": ...}`. `best_peer_time`
-runs a peer in a fresh subprocess twice, with OpenBLAS/MKL limited to one thread and with
-their default threading, and keeps the faster: on a 2-core machine the default BLAS
-threading makes these tiny LAPACK calls several times slower when anything else runs
-(measured: 43 ms vs 13 ms per fitness evaluation), and a process that has started JAX's
-thread pool slows them too. Timing peers this way gives them their best conditions.
+Each prints one JSON line `{"time": s, "per_eval": s, "best": ..., "blas": [...]}`
+(`blas`: the BLAS/OpenMP libraries the peer process loaded, with version, kernel and
+thread count, from threadpoolctl). `best_peer_time` runs a peer in a fresh subprocess
+with OpenBLAS/MKL limited to one thread and with their default threading, both with
+every BLAS/OpenMP override of the environment (`OPENBLAS_*`, `MKL_*`, `OMP_*`,
+`GOTO_*`, `BLIS_*`) removed, and, when the environment sets any, once more as it is set;
+it keeps the fastest: on a 2-core machine the default BLAS threading makes these tiny
+LAPACK calls several times slower when anything else runs (measured: 43 ms vs 13 ms per
+fitness evaluation), and a process that has started JAX's thread pool slows them too.
+Timing peers this way gives them their best conditions. Every result records those
+conditions (`conditions()` formats them): the BLAS in use, the overrides, each
+variant's time, and the machine's load average before and after (`near_idle`: the
+1-minute load average below half the cores before the run).
 
 The task is `docs/pso_lqr_task.md`; this file needs only NumPy, SciPy,
 python-control and pyswarms.
@@ -126,7 +133,26 @@ def designs(n, seed=0):
     return rng.uniform(1, 100, n), rng.uniform(1, 100, n)
 
 
+def blas_info() -> list[dict]:
+    """The BLAS/OpenMP libraries loaded in this process (threadpoolctl), or a note."""
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return [{"note": "threadpoolctl not installed"}]
+    keys = ("internal_api", "version", "architecture", "num_threads", "threading_layer")
+    return [
+        {k: d.get(k) for k in keys} | {"library": Path(d.get("filepath", "")).name}
+        for d in threadpool_info()
+    ]
+
+
 def run(kind: str, size: int) -> dict:
+    out = _run(kind, size)
+    out["blas"] = blas_info()
+    return out
+
+
+def _run(kind: str, size: int) -> dict:
     if kind in ("pso_control", "pso_numpy"):
         from pyswarms.single import GlobalBestPSO
 
@@ -169,30 +195,72 @@ def run(kind: str, size: int) -> dict:
 
 
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS")
+_OVERRIDE_PREFIXES = ("OPENBLAS_", "MKL_", "OMP_", "GOTO_", "BLIS_")
+
+
+def overrides(env=None) -> dict:
+    """The BLAS/OpenMP settings of the environment (`OPENBLAS_*`, `MKL_*`, ...)."""
+    env = os.environ if env is None else env
+    return {k: v for k, v in sorted(env.items()) if k.startswith(_OVERRIDE_PREFIXES)}
+
+
+def near_idle(load_1min: float) -> bool:
+    """Whether a 1-minute load average counts as a quiet machine: below half the cores."""
+    return load_1min < 0.5 * (os.cpu_count() or 1)
 
 
 def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
-    """Run peer `kind` on `size` in fresh interpreters (1 BLAS thread, default); the faster.
+    """Run peer `kind` on `size` in fresh interpreters (module doc); the fastest variant.
 
-    Returns the peer's dict plus `blas_threads` ("1" or "default") and both timings.
+    Returns the peer's dict plus `blas_threads` (the fastest variant: "1", "default" or
+    "as set"), `times` (every variant's time), `env_overrides` (the environment's
+    BLAS/OpenMP settings), `load_before` / `load_after` (1, 5, 15-minute load averages
+    around all the variants) and `near_idle`.
     """
+    found = overrides()
+    clean = {k: v for k, v in os.environ.items() if k not in found}
+    variants = {"1": dict(clean, **{k: "1" for k in _THREAD_VARS}), "default": clean}
+    if found:
+        variants["as set"] = dict(os.environ)
+    load_before = os.getloadavg()
     results = {}
-    for label in ("1", "default"):
-        env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
-        if label == "1":
-            env.update({k: "1" for k in _THREAD_VARS})
+    for label, env in variants.items():
         out = subprocess.run(
             [sys.executable, str(Path(__file__).resolve()), kind, str(size)],
             capture_output=True, text=True, timeout=timeout, env=env, check=True,
         )  # fmt: skip
         results[label] = json.loads(out.stdout.strip().splitlines()[-1])
+    load_after = os.getloadavg()
     label = min(results, key=lambda k: results[k]["time"])
     return dict(
         results[label],
         blas_threads=label,
+        times={k: v["time"] for k, v in results.items()},
         time_1_thread=results["1"]["time"],
         time_default=results["default"]["time"],
+        env_overrides=found,
+        load_before=list(load_before),
+        load_after=list(load_after),
+        near_idle=near_idle(load_before[0]),
     )
+
+
+def conditions(r: dict) -> str:
+    """One line on how a `best_peer_time` result was measured (for tables and notes)."""
+    libs = [b for b in r.get("blas", []) if "internal_api" in b]
+    blas = ", ".join(
+        f"{b['internal_api']} {b.get('version') or ''} {b.get('architecture') or ''}".strip()
+        + f" ({b.get('num_threads')} threads in the run kept)"
+        for b in libs
+    ) or "BLAS not identified"
+    times = "; ".join(f"{k}: {v:.3g} s" for k, v in r.get("times", {}).items())
+    env = r.get("env_overrides") or {}
+    env_txt = ("overrides " + ", ".join(f"{k}={v}" for k, v in env.items())
+               + " (timed with and without)") if env else "no BLAS override in the environment"
+    lb, la = r.get("load_before", [float("nan")])[0], r.get("load_after", [float("nan")])[0]
+    quiet = "near idle" if r.get("near_idle") else "NOT near idle: the ratio is not a result"
+    return (f"{blas}; BLAS threads {times} (fastest kept: {r.get('blas_threads')}); "
+            f"{env_txt}; load average {lb:.2f} before, {la:.2f} after ({quiet})")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sl
-from _peers import best_peer_time
+from _peers import best_peer_time, conditions
 
 import seajax  # noqa: I001  (first: sets the XLA flag)
 
@@ -57,7 +57,9 @@ def peer_per_design():
     c = best_peer_time("lqr_control", PEER_MAX)
     sp = best_peer_time("lqr_scipy", PEER_MAX)
     return dict(
-        control=c["per_eval"], scipy=sp["per_eval"], threads=(c["blas_threads"], sp["blas_threads"])
+        control=c["per_eval"], scipy=sp["per_eval"],
+        threads=(c["blas_threads"], sp["blas_threads"]),
+        conditions=f"python-control: {conditions(c)}. SciPy: {conditions(sp)}",
     )
 
 
@@ -90,6 +92,7 @@ def test_lqr_batch(benchmark, n, newton_steps, peer_per_design):
         ratio_scipy=t_scipy / t_seajax,
         peer_subset=PEER_MAX,
         peer_blas_threads=peer_per_design["threads"],
+        peer_conditions=peer_per_design["conditions"],
         compile_s=compile_s,
         device=jax.devices()[0].platform,
         dtype="float64",
@@ -166,6 +169,7 @@ def test_lqr_batched(benchmark, n, peer_per_design):
         ratio=t_control / t_seajax,
         peer="python-control lqr loop (integral_action), lqr_batched",
         ratio_scipy=peer_per_design["scipy"] * n / t_seajax,
+        peer_conditions=peer_per_design["conditions"],
         compile_s=compile_s,
         device=jax.devices()[0].platform,
         dtype="float64",
@@ -203,11 +207,13 @@ def test_closed_loop_cost(benchmark):
 
     ref = peer()
     assert abs(val - ref) < 1e-9 * ref
-    t_peer = best_peer_time("fitness_control", 200)["per_eval"]  # no JAX in that process
+    peer_run = best_peer_time("fitness_control", 200)  # no JAX in that process
+    t_peer = peer_run["per_eval"]
     benchmark.pedantic(lambda: float(cost(1.0, 1.0)), rounds=20, iterations=1)
     benchmark.extra_info.update(
         ratio=t_peer / benchmark.stats.stats.min,
         peer="python-control lqr + forced_response (fresh interpreter, best BLAS threads)",
+        peer_conditions=conditions(peer_run),
         compile_s=compile_s,
         device=jax.devices()[0].platform,
         dtype="float64",

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 import pytest
-from _peers import best_peer_time
+from _peers import best_peer_time, conditions
 
 import seajax  # noqa: I001  (first: sets the XLA flag before JAX starts)
 
@@ -94,6 +94,7 @@ def test_bench_pso_paper_task(benchmark, task, peers):
             f"{pn['extrapolated']:.2f} s (peers in a fresh interpreter without JAX, BLAS "
             f"threads {pc['blas_threads']} / {pn['blas_threads']}, the faster of 1 and default)"
         ),
+        peer_conditions=conditions(pc),
         compile_s=t_first - t_run,
         run_s=t_run,
         evals_per_s=n_ev / t_run,
@@ -150,6 +151,7 @@ def test_bench_fitness_throughput_10k(benchmark, task, peers):
     benchmark.extra_info.update(
         ratio=per_s / peer_rate,
         peer=f"pyswarms + python-control evaluations/s in the same run ({peer_rate:.0f}/s)",
+        peer_conditions=conditions(peers["control"]),
         compile_s=t_first - t_run,
         evals_per_s=per_s,
         evals_per_s_two_host_devices=X.shape[0] / t_two,
@@ -202,6 +204,7 @@ def test_bench_cold_start(benchmark, peers):
         peer=(
             f"pyswarms + python-control: import + run extrapolated from {N_PARTICLES}x{PEER_ITERS}"
         ),
+        peer_conditions=conditions(peers["control"]),
         compile_s=float("nan"),
         device=DEVICE,
         dtype=DTYPE,

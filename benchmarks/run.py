@@ -18,10 +18,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+from _peers import near_idle
+
 HERE = Path(__file__).resolve().parent
 
 
-def table(data: dict) -> str:
+def table(data: dict, load_before=None, load_after=None) -> str:
     mi = data.get("machine_info", {})
     lines = [
         "# seajax benchmark results",
@@ -30,7 +32,9 @@ def table(data: dict) -> str:
         f"{os.cpu_count()} cores, Python {mi.get('python_version', platform.python_version())}. "
         f"Date: {data.get('datetime', '')}.",
         "Ratio = peer time / seajax time, both measured in the same run; compile time is "
-        "reported apart from run time.",
+        "reported apart from run time. Peers run in fresh interpreters without JAX, at their "
+        "fastest BLAS threading; how each peer was measured (BLAS library, kernel, threads, "
+        "environment overrides, load average) is listed under the table.",
         "",
         "| benchmark | seajax (median) | peer | ratio | compile s | device | dtype | notes |",
         "|---|---|---|---|---|---|---|---|",
@@ -51,6 +55,19 @@ def table(data: dict) -> str:
                 notes=str(ex.get("notes", "")).replace("|", "/"),
             )
         )
+    conds = [(b["name"], b.get("extra_info", {}).get("peer_conditions"))
+             for b in data.get("benchmarks", [])]
+    conds = [(n, c) for n, c in conds if c]
+    if conds:
+        lines += ["", "Peer conditions:", ""]
+        lines += [f"- `{n}`: {c}" for n, c in conds]
+    if load_before is not None and load_after is not None:
+        quiet = near_idle(load_before[0])
+        lines += ["", f"Load average (1, 5, 15 min) at the start of the run: "
+                  f"{', '.join(f'{v:.2f}' for v in load_before)}; at its end: "
+                  f"{', '.join(f'{v:.2f}' for v in load_after)}"
+                  + ("." if quiet else ": the machine was NOT near idle at the start, so "
+                     "the ratios of this run are not results.")]
     return "\n".join(lines) + "\n"
 
 
@@ -66,14 +83,16 @@ def main(argv=None) -> int:
                "-n", "0", "-o", "python_files=bench_*.py"]
         if args.k:
             cmd += ["-k", args.k]
+        load_before = os.getloadavg()
         rc = subprocess.call(cmd, cwd=HERE.parent)
+        load_after = os.getloadavg()
         if not js.exists() or not js.read_text().strip():
             print("no benchmark results were written", file=sys.stderr)
             return rc or 1
         data = json.loads(js.read_text())
     out = Path(args.out)
     tmp_out = out.with_suffix(".tmp")
-    tmp_out.write_text(table(data))
+    tmp_out.write_text(table(data, load_before, load_after))
     os.replace(tmp_out, out)
     print(f"wrote {out}")
     return rc

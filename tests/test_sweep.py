@@ -79,7 +79,8 @@ def _sweep(*args, **kw):
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
-    common = ["--swarms", 6, "--iters", 1500, "--chunk", 2, "--swarm-batch", 1]
+    # 12 swarms in 3 chunks of 4, two swarms folded into one fitness batch per call
+    common = ["--swarms", 12, "--iters", 1500, "--chunk", 4, "--swarm-batch", 2]
     ref = _sweep(*common, "--json", tmp_path / "one.json")
     assert ref.wait(timeout=200) == 0, ref.stderr.read()
     one = json.loads((tmp_path / "one.json").read_text())
@@ -90,9 +91,9 @@ def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
     procs = [_sweep(*common, "--json", tmp_path / "two.json", "--checkpoint", ck,
                     "--coordinator", addr, "--num-processes", 2, "--process-id", i)
              for i in range(2)]  # fmt: skip
-    first = ck / "process-1-of-2" / "chunk-00000.npz"
+    first = [ck / f"process-{i}-of-2" / "chunk-00000.npz" for i in range(2)]
     t0 = time.monotonic()
-    while not first.exists() and time.monotonic() - t0 < 200:
+    while not all(f.exists() for f in first) and time.monotonic() - t0 < 200:
         assert procs[1].poll() is None, procs[1].stderr.read()
         time.sleep(0.01)
     os.kill(procs[1].pid, signal.SIGKILL)
@@ -112,7 +113,7 @@ def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
     assert two["n_processes"] == 2 and two["resumed_chunks"] >= 1, two
     assert two["best_fitness"] == one["best_fitness"]  # bit for bit (JSON floats round-trip)
     assert two["best_position"] == one["best_position"]
-    assert two["seeds"] == list(range(6)) and two["evaluations"] == one["evaluations"]
+    assert two["seeds"] == list(range(12)) and two["evaluations"] == one["evaluations"]
     assert "chunks read back" in out
     assert not ck.exists()  # removed after the complete run (the results are in the JSON)
 

@@ -42,8 +42,10 @@ def add_parser(sub) -> None:
     s.add_argument("--chunk", type=int, default=None,
                    help="swarms per chunk: a killed run loses at most the chunk in flight "
                         "(default: S/8 rounded up)")
-    s.add_argument("--swarm-batch", type=int, default=4,
-                   help="swarms vmapped together on a device (default 4)")
+    s.add_argument("--swarm-batch", type=int, default=None,
+                   help="swarms computed together by one call on a device (default: 50, or "
+                        "S if fewer); the results do not depend on the processes or devices "
+                        "for a given value")
     s.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                    help="jax.distributed coordinator (process 0's address)")
     s.add_argument("--num-processes", type=int, default=None)
@@ -71,9 +73,10 @@ def _launch(args) -> int:
     n = args.processes
     addr = f"127.0.0.1:{_free_port()}"
     base = [sys.executable, "-m", "seajax.cli", "sweep", "--swarms", str(args.swarms),
-            "--checkpoint", str(_checkpoint_dir(args)), "--swarm-batch", str(args.swarm_batch),
+            "--checkpoint", str(_checkpoint_dir(args)),
             "--coordinator", addr, "--num-processes", str(n)]  # fmt: skip
     for flag, v in (("--preset", args.preset), ("--config", args.config),
+                    ("--swarm-batch", args.swarm_batch),
                     ("--iters", args.iters), ("--json", args.json), ("--chunk", args.chunk)):
         if v is not None:
             base += [flag, str(v)]

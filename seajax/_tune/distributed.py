@@ -138,7 +138,7 @@ def sweep_swarms(
     *,
     seeds: Sequence[int],
     options: PSOOptions,
-    swarm_batch: int = 4,
+    swarm_batch: int | None = None,
     chunk: int | None = None,
     checkpoint: str | os.PathLike | None = None,
     run_record: dict | None = None,
@@ -148,9 +148,11 @@ def sweep_swarms(
 
     `fitness`, `lower`, `upper`, `options`: as `pso` (the same on every process).
     `seeds`: the swarms' seeds (ints >= 0; swarm `i` uses `PRNGKey(seeds[i])`).
-    `swarm_batch`: swarms vmapped together on a device (the rest of a device's swarms
-    run `swarm_batch` at a time, `lax.map`); every swarm is computed by the same program
-    whatever the number of devices or processes, so results are bit for bit the same.
+    `swarm_batch`: swarms computed together by one call on a device (vmapped, their
+    fitness calls folded into one batch; default `min(50, len(seeds))`: 500 particles of
+    the paper task per call, the fastest measured); every group of swarms is computed by
+    the same program whatever the number of devices or processes, so results are bit
+    for bit the same.
     `chunk`: swarms per chunk (rounded up to a multiple of the device count times
     `swarm_batch`; default all in one).
     `checkpoint`: a folder for the per-process chunk files (resume on restart);
@@ -167,7 +169,7 @@ def sweep_swarms(
     chunk = S if chunk is None else int(chunk)
     if chunk < 1:
         raise ValueError(f"`chunk` must be >= 1; got {chunk}")
-    B = int(swarm_batch)
+    B = min(50, S) if swarm_batch is None else int(swarm_batch)
     if B < 1:
         raise ValueError(f"`swarm_batch` must be >= 1; got {swarm_batch}")
     chunk = math.ceil(min(chunk, S) / (n_dev * B)) * n_dev * B

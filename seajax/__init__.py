@@ -4,12 +4,18 @@ Importing seajax first sets the XLA flag that keeps batched LAPACK calls from de
 on small CPUs with jaxlib 0.10 (see `seajax/_xla.py`). seajax does not switch JAX to
 float64 by itself: entry points (the CLI, notebooks, tests) call
 `jax.config.update("jax_enable_x64", True)`; all numbers in the docs are float64.
+It turns JAX's persistent compilation cache on in a per-user folder unless the program
+chose one (`seajax/_cache.py`; `SEAJAX_CACHE_DIR` moves it, `SEAJAX_CACHE_DIR=off` turns
+it off).
 """
 
 from ._xla import ensure_safe_xla_flags as _ensure_safe_xla_flags
 from ._xla import release_compiled_code as release_compiled_code
+from ._cache import compilation_cache_dir as compilation_cache_dir
+from ._cache import configure_compilation_cache as configure_compilation_cache
 
 _ensure_safe_xla_flags()
+configure_compilation_cache()  # JAX's persistent cache in a per-user folder (`_cache.py`)
 
 # --- plant ---
 from ._params import SEAParams as SEAParams

@@ -7,6 +7,9 @@
     seajax identify  DATA [--validate DATA2] --inputs COLS --outputs COLS ...
     seajax sweep     [--preset paper | --config FILE] --swarms S [--processes N] ...
 
+Global options (before the command): `--no-cache`, `--cache-dir DIR` (the persistent
+compilation cache, on by default in a per-user folder; see `seajax/_cache.py`).
+
 Exit status: 0 on success, 2 for a bad argument, configuration key, file or column (the
 message names it), 1 for any other failure. Outputs are written atomically: nothing
 partial is left behind.
@@ -117,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Differentiable simulation, identification and LQR tuning of a series "
         "elastic actuator (reproduces the reference paper).",
     )
+    cache = ap.add_mutually_exclusive_group()
+    cache.add_argument("--no-cache", action="store_true",
+                       help="do not use the persistent compilation cache")
+    cache.add_argument("--cache-dir", default=None, metavar="DIR",
+                       help="the persistent compilation cache's folder (default: "
+                            "$SEAJAX_CACHE_DIR, else ~/.cache/seajax/jax)")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("reproduce", help="run the whole paper and write a report")
     r.add_argument("--out", default="seajax-out", help="output directory (default seajax-out)")
@@ -148,6 +157,10 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     setup_jax()
+    if args.no_cache or args.cache_dir:
+        from ._cache import configure_compilation_cache
+
+        configure_compilation_cache(None if args.no_cache else args.cache_dir)
     from ._report.config import ConfigError
 
     try:

@@ -21,3 +21,39 @@ def test_identify_all_families_on_held_back_block():
     assert "arx" in r.table() and r.scores()["arx"]["1-step"]["horizon"] == "1-step"
     with pytest.raises(ValueError, match="`models` must be a non-empty subset"):
         ident.identify(d, key=jr.key(0), models=("gp",))
+
+
+def test_subspace_order_is_chosen_by_the_free_run_on_validation():
+    # a second-order system, a slow pole and a weaker fast one: every order is fitted
+    # and scored in free run on the validation block, and the best is returned
+    from seajax.ident._select import free_run_error, select_n4sid
+
+    rng = np.random.default_rng(1)
+    u = rng.standard_normal(1500)
+    y = (scipy.signal.lfilter([0, 1.0], [1, -0.98], u)
+         + scipy.signal.lfilter([0, 0.3], [1, -0.2], u) + 0.01 * rng.standard_normal(1500))
+    d = ident.IOData(u, y, 1.0)
+    tr, va = ident.split(d, (0.8, 0.2))
+    model, errors = select_n4sid(tr, va, max_order=4, detrend=True, init_samples=10)
+    assert set(errors) == {1, 2, 3, 4}
+    assert model.n_x == min(errors, key=errors.get)
+    assert errors[model.n_x] == free_run_error(model, va, 10) < 0.05
+    assert errors[1] > 2 * errors[model.n_x]  # order 1 misses the fast mode
+
+
+@pytest.mark.slow
+def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
+    """The benchmark's protocol on the shipped estimation record: fit on its first 700
+    samples, score in free run on the other 324 as a separate record. The subspace
+    model is as good as ARX (measured: 0.946 V against 0.927 V) and the NARX network
+    better than a constant (1.44 V; the mean gives 2.44 V)."""
+    d = ident.load_cascaded_tanks()
+    u, y = np.asarray(d.u), np.asarray(d.y)
+    est = ident.IOData(u[:700], y[:700], d.dt, source="first 700")
+    val = ident.IOData(u[700:], y[700:], d.dt, source="last 324")
+    r = ident.identify(est, val, key=jr.key(0))
+    rmse = {f: c.scores.value("rmse") for f, c in r.free_run.items()}
+    constant = float(np.std(y[700 + 10:]))  # the best constant on the scored samples
+    assert all(v < 0.75 * constant for v in rmse.values()), (rmse, constant)
+    assert rmse["ss"] < 1.05 * rmse["arx"], rmse
+    assert r.best() in ("arx", "armax", "ss")

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-__all__ = ["IOData", "split", "split_sizes", "experiments", "merge", "float_array"]
+__all__ = ["IOData", "split", "split_sizes", "min_record", "experiments", "merge", "float_array"]
 
 
 def float_array(x) -> Array:
@@ -204,3 +204,18 @@ def split(data: IOData, fractions: Sequence[float] = (0.7, 0.15, 0.15)) -> tuple
         )
     edges = np.concatenate([[0], np.cumsum(sizes)])
     return tuple(data.slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
+
+
+def min_record(fractions, tr_need: int, va_need: int, te_need: int | None) -> int | None:
+    """The shortest record whose `split_sizes(n, fractions)` blocks hold at least
+    `tr_need`, `va_need` and (unless `None`) `te_need` samples; `None` if none does."""
+    for n in range(2, 10**7):
+        sizes = split_sizes(n, fractions)
+        if sizes is None:
+            continue
+        if sizes[0] < tr_need or sizes[1] < va_need:
+            continue
+        if te_need is not None and sizes[2] < te_need:
+            continue
+        return n
+    return None

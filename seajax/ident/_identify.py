@@ -47,9 +47,8 @@ from ._checks import (
     require_ints,
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
-from ._data import IOData, split, split_sizes
-from ._nn import nn
-from ._subspace import n4sid
+from ._data import IOData, min_record, split, split_sizes
+from ._select import select_n4sid, select_narx
 
 __all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES"]
 
@@ -189,19 +188,6 @@ def _min_scored_record(nn_family: bool) -> int:
     return n
 
 
-def _min_record(fractions, tr_need: int, va_need: int, te_need: int | None) -> int | None:
-    for n in range(2, 10**7):
-        sizes = split_sizes(n, fractions)
-        if sizes is None:
-            continue
-        if sizes[0] < tr_need or sizes[1] < va_need:
-            continue
-        if te_need is not None and sizes[2] < te_need:
-            continue
-        return n
-    return None
-
-
 def identify(
     data: IOData,
     validation: IOData | None = None,
@@ -220,11 +206,14 @@ def identify(
     the last 15 % (held back). With `validation` (a second record), `data` is split
     85/15 (fit / early stopping) and the scores are on `validation`.
 
-    Families: `"ss"` (`n4sid`, order from the singular values up to `max_order`, stable A),
-    `"arx"` (orders by validation fit, na and nb from `orders`), `"armax"` (na = nb = the ARX
-    choice, nc = 1), `"nn"` (NARX na = nb = 2, 10 neurons with a linear bypass, LM, early
-    stopping). Linear models estimate `x0` on the first 10 scored samples, NARX takes them
-    as initial lags; those samples are not scored.
+    Families, each chosen for free-run use on the order-selection block (`_select.py`):
+    `"ss"` (`n4sid` with stable A, the order in `1..max_order` that simulates that block
+    best), `"arx"` (orders by validation fit, na and nb from `orders`), `"armax"` (na = nb
+    = the ARX choice, nc = 1), `"nn"` (NARX, 10 neurons with a linear bypass, trained by
+    LM on the simulation error with early stopping; lags na = nb in {1, 2} and two
+    starts from `key`, the best free run on that block). Linear models estimate `x0` on
+    the first 10 scored samples, NARX takes them as initial lags; those samples are not
+    scored.
 
     **Raises** `ValueError` (naming the argument, column or record) for bad arguments,
     an input column that is exactly constant (or zero) over the record or its estimation
@@ -296,7 +285,7 @@ def identify(
         or (validation is None and sizes[2] < te_need)
     )
     if short:
-        n_min = _min_record(fractions, tr_need, va_need, te_need if validation is None else None)
+        n_min = min_record(fractions, tr_need, va_need, te_need if validation is None else None)
         split_txt = "/".join(f"{round(100 * f)}" for f in fractions)
         what = "; ".join(
             f"{fam} needs {n} estimation samples ({why})" for fam, (n, why) in needs.items()
@@ -355,13 +344,16 @@ def identify(
         arx_orders = search.orders
         if "arx" in models:
             out["arx"] = search.model
+    va_init = _init_samples(va.n_samples)
     if "ss" in models:
-        out["ss"] = n4sid(tr, max_order=max_order, stable=True, detrend=detrend)
+        out["ss"], _ = select_n4sid(tr, va, max_order=max_order, detrend=detrend,
+                                    init_samples=va_init)  # fmt: skip
     if "armax" in models:
         o = arx_orders
         out["armax"] = armax(tr, na=o["na"], nb=o["nb"], nc=1, nk=o["nk"], detrend=detrend)
     if "nn" in models:
-        out["nn"] = nn(tr, va, key=key, linear_bypass=True, epochs=nn_epochs, **_NN).model
+        out["nn"], _ = select_narx(tr, va, key=key, hidden=_NN["hidden"], epochs=nn_epochs,
+                                   init_samples=va_init)  # fmt: skip
     out = {k: out[k] for k in models}
 
     # ------------------------------------------------------------------ orders, excitation

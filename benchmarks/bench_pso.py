@@ -180,32 +180,43 @@ print("COLD", time.perf_counter() - t0, float(r.best_fitness))
 """
 
 
-def test_bench_cold_start(benchmark, peers):
+def test_bench_cold_start(benchmark, peers, tmp_path):
+    """Whole process, empty compilation cache (a fresh machine), then the same command
+    again with the cache seajax filled (a repeated run)."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["SEAJAX_CACHE_DIR"] = str(tmp_path / "cache")  # empty at the first run
+
     def cold():
         out = subprocess.run(
             [sys.executable, "-c", COLD],
             capture_output=True,
             text=True,
             timeout=600,
-            env=dict(os.environ),
+            env=env,
         )
         line = [ln for ln in out.stdout.splitlines() if ln.startswith("COLD")][0]
         return float(line.split()[1])
 
     t = benchmark.pedantic(cold, rounds=1, iterations=1)
+    t_repeat = cold()
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import control, pyswarms, scipy.linalg"], timeout=120)
     peer_import = time.perf_counter() - t0
     peer_total = peer_import + peers["control"]["extrapolated"]
     benchmark.extra_info.update(
         ratio=peer_total / t,
+        ratio_repeated=peer_total / t_repeat,
         seajax_cold_s=t,
+        seajax_repeated_s=t_repeat,
         peer_cold_s=peer_total,
         peer=(
             f"pyswarms + python-control: import + run extrapolated from {N_PARTICLES}x{PEER_ITERS}"
+            f" ({peer_total:.1f} s)"
         ),
         peer_conditions=conditions(peers["control"]),
         compile_s=float("nan"),
         device=DEVICE,
         dtype=DTYPE,
+        notes=(f"empty compilation cache: {t:.2f} s, {peer_total / t:.1f}x; repeated (the "
+               f"cache seajax keeps): {t_repeat:.2f} s, {peer_total / t_repeat:.1f}x"),
     )

@@ -17,8 +17,9 @@ LAPACK calls several times slower when anything else runs (measured: 43 ms vs 13
 fitness evaluation), and a process that has started JAX's thread pool slows them too.
 Timing peers this way gives them their best conditions. Every result records those
 conditions (`conditions()` formats them): the BLAS in use, the overrides, each
-variant's time, and the machine's load average before and after (`near_idle`: the
-1-minute load average below half the cores before the run).
+variant's time, the machine's load average before and after, and the CPU the rest of
+the machine used during the peer's runs (`others_busy_cores`, from `/proc/stat`; quiet
+below `OTHERS_BUSY_MAX` = 0.25 cores).
 
 The task is `docs/pso_lqr_task.md`; this file needs only NumPy, SciPy,
 python-control and pyswarms.
@@ -205,8 +206,35 @@ def overrides(env=None) -> dict:
 
 
 def near_idle(load_1min: float) -> bool:
-    """Whether a 1-minute load average counts as a quiet machine: below half the cores."""
+    """Whether a 1-minute load average counts as a quiet machine: below half the cores.
+
+    (The load average lags by about a minute: right after a benchmark of seajax's own it
+    is still near 1 on an idle machine. `best_peer_time` therefore also measures what
+    the other processes did *during* the peer's run, `others_busy_cores`.)"""
     return load_1min < 0.5 * (os.cpu_count() or 1)
+
+
+OTHERS_BUSY_MAX = 0.25
+"""Most CPU (in cores) that the rest of the machine may use during a peer's run for the
+run to count as quiet."""
+
+
+def _busy_seconds() -> float | None:
+    """CPU seconds every core of the machine has been busy since boot (`/proc/stat`)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [float(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
@@ -215,7 +243,10 @@ def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
     Returns the peer's dict plus `blas_threads` (the fastest variant: "1", "default" or
     "as set"), `times` (every variant's time), `env_overrides` (the environment's
     BLAS/OpenMP settings), `load_before` / `load_after` (1, 5, 15-minute load averages
-    around all the variants) and `near_idle`.
+    around all the variants), `others_busy_cores` (CPU the rest of the machine used
+    during the runs, in cores: all cores' busy time less the peers' own, from
+    `/proc/stat`; `None` where that is missing) and `near_idle` (`others_busy_cores`
+    below `OTHERS_BUSY_MAX`, else the load average before the runs).
     """
     found = overrides()
     clean = {k: v for k, v in os.environ.items() if k not in found}
@@ -223,6 +254,7 @@ def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
     if found:
         variants["as set"] = dict(os.environ)
     load_before = os.getloadavg()
+    busy0, own0, t0 = _busy_seconds(), _children_cpu(), time.perf_counter()
     results = {}
     for label, env in variants.items():
         out = subprocess.run(
@@ -231,6 +263,10 @@ def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
         )  # fmt: skip
         results[label] = json.loads(out.stdout.strip().splitlines()[-1])
     load_after = os.getloadavg()
+    busy1, own1, wall = _busy_seconds(), _children_cpu(), time.perf_counter() - t0
+    others = None if busy0 is None or busy1 is None else max(
+        0.0, ((busy1 - busy0) - (own1 - own0)) / wall
+    )  # fmt: skip
     label = min(results, key=lambda k: results[k]["time"])
     return dict(
         results[label],
@@ -241,7 +277,8 @@ def best_peer_time(kind: str, size: int, *, timeout: float = 900) -> dict:
         env_overrides=found,
         load_before=list(load_before),
         load_after=list(load_after),
-        near_idle=near_idle(load_before[0]),
+        others_busy_cores=others,
+        near_idle=(others < OTHERS_BUSY_MAX) if others is not None else near_idle(load_before[0]),
     )
 
 
@@ -258,9 +295,12 @@ def conditions(r: dict) -> str:
     env_txt = ("overrides " + ", ".join(f"{k}={v}" for k, v in env.items())
                + " (timed with and without)") if env else "no BLAS override in the environment"
     lb, la = r.get("load_before", [float("nan")])[0], r.get("load_after", [float("nan")])[0]
-    quiet = "near idle" if r.get("near_idle") else "NOT near idle: the ratio is not a result"
+    quiet = "quiet" if r.get("near_idle") else "NOT quiet: the ratio is not a result"
+    others = r.get("others_busy_cores")
+    others_txt = "" if others is None else f"; the rest of the machine used {others:.2f} cores"
     return (f"{blas}; BLAS threads {times} (fastest kept: {r.get('blas_threads')}); "
-            f"{env_txt}; load average {lb:.2f} before, {la:.2f} after ({quiet})")
+            f"{env_txt}; load average {lb:.2f} before, {la:.2f} after{others_txt} during "
+            f"the peer's runs ({quiet})")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ def _cache_dir_after_import(tmp_path, **env):
     return out.stdout.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_default_folder_moved_off_and_the_programs_own_choice(tmp_path):
     assert _cache_dir_after_import(tmp_path) == str(tmp_path / "xdg" / "seajax" / "jax")
     assert (tmp_path / "xdg" / "seajax" / "jax").is_dir()

@@ -158,6 +158,7 @@ def _cli_records(tmp_path):
     return paths
 
 
+@pytest.mark.slow
 def test_identify_save_writes_the_models_that_it_scored(tmp_path, capsys):
     est, val = _cli_records(tmp_path)
     out, js = tmp_path / "models.npz", tmp_path / "s.json"

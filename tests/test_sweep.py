@@ -25,6 +25,7 @@ def task():
     return seajax.pso_lqr_task()
 
 
+@pytest.mark.slow
 def test_swarms_in_seed_order_equal_single_pso_runs_and_resume(task, tmp_path):
     opts = PSOOptions(n_particles=6, n_iters=15, vectorized=True)
     lo, hi = task.bounds

@@ -73,9 +73,11 @@ def _launch(args) -> int:
     n = args.processes
     addr = f"127.0.0.1:{_free_port()}"
     base = [sys.executable, "-m", "seajax.cli", "sweep", "--swarms", str(args.swarms),
-            "--checkpoint", str(_checkpoint_dir(args)),
             "--coordinator", addr, "--num-processes", str(n)]  # fmt: skip
+    # the processes share this one's working directory, so they find the same default
+    # checkpoint folder (and remove it after a complete run, as one process would)
     for flag, v in (("--preset", args.preset), ("--config", args.config),
+                    ("--checkpoint", args.checkpoint),
                     ("--swarm-batch", args.swarm_batch),
                     ("--iters", args.iters), ("--json", args.json), ("--chunk", args.chunk)):
         if v is not None:

@@ -1,6 +1,7 @@
 """The command line: `seajax reproduce --quick` writes every section; error paths exit 2."""
 
 import json
+import re
 import tomllib
 
 import pytest
@@ -148,8 +149,12 @@ def test_identify_scores_on_a_separate_validation_record(tmp_path, capsys):
                    "--outputs", "y1", "--outputs", "y2", "--ts", "0.1", "--model", "arx",
                    "--json", str(out)])  # fmt: skip
     assert rc == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     assert text.startswith("scores on val.csv")
+    # long fits show progress, on stderr (the scores stay alone on stdout)
+    assert "[identify] arx: orders na, nb in [1, 2, 3, 4]" in captured.err
+    assert re.search(r"\[identify\] arx done \(\d+\.\d s\)", captured.err)
     assert "free-run / x0 estimated" in text  # every score names horizon and initial state
     scores = json.loads(out.read_text())
     free = scores["arx"]["free-run"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from .._io import atomic_write_text, check_output_file
@@ -76,7 +77,7 @@ def cmd_identify(args) -> int:
         data = _load_record(path, inputs, outputs, args)
         validation = None if second is None else _load_record(second, inputs, outputs, args)
         res = identify(data, validation, key=jr.PRNGKey(args.seed), models=models,
-                       nn_epochs=args.epochs)  # fmt: skip
+                       nn_epochs=args.epochs, progress=_progress)  # fmt: skip
     except ValueError as e:
         raise UsageError(str(e)) from None
     where = (f"on {second.name}" if second is not None
@@ -98,6 +99,10 @@ def cmd_identify(args) -> int:
         why = "best free run" if best is not None else "no free run scored; the first family"
         print(f"wrote {args.save} ({', '.join(res.models)}; chosen: {chosen}, {why})")
     return 0
+
+
+def _progress(line: str) -> None:
+    print(f"[identify] {line}", file=sys.stderr, flush=True)
 
 
 def _columns(values, flag) -> list[str]:

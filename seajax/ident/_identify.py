@@ -26,7 +26,7 @@ the CLI.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import equinox as eqx
 import jax
@@ -34,7 +34,6 @@ import numpy as np
 from jaxtyping import PRNGKeyArray
 
 from .._precision import warn_if_float32
-from ._arx import armax, select_order
 from ._checks import (
     MIN_SCORED,
     SAMPLES_PER_PARAMETER,
@@ -48,7 +47,7 @@ from ._checks import (
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, min_record, split, split_sizes
-from ._select import select_n4sid, select_narx
+from ._select import fit_families
 
 __all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES"]
 
@@ -198,6 +197,7 @@ def identify(
     max_order: int = 8,
     nn_epochs: int = 3000,
     orders: Sequence[int] = (1, 2, 3, 4),
+    progress: Callable[[str], None] | None = None,
 ) -> IdentifyResult:
     """Identify `data` with each family in `models` and score it on the validation data.
 
@@ -214,6 +214,9 @@ def identify(
     starts from `key`, the best free run on that block). Linear models estimate `x0` on
     the first 10 scored samples, NARX takes them as initial lags; those samples are not
     scored.
+
+    `progress`: called with a line as each family's fit starts and ends (with the
+    seconds it took), and for each network the NARX selection trains.
 
     **Raises** `ValueError` (naming the argument, column or record) for bad arguments,
     an input column that is exactly constant (or zero) over the record or its estimation
@@ -337,23 +340,9 @@ def identify(
             )
 
     # ------------------------------------------------------------------ fit
-    out = {}
-    arx_orders = None
-    if "arx" in models or "armax" in models:
-        search = select_order(tr, va, na=orders, nb=orders, criterion="fit", detrend=detrend)
-        arx_orders = search.orders
-        if "arx" in models:
-            out["arx"] = search.model
-    va_init = _init_samples(va.n_samples)
-    if "ss" in models:
-        out["ss"], _ = select_n4sid(tr, va, max_order=max_order, detrend=detrend,
-                                    init_samples=va_init)  # fmt: skip
-    if "armax" in models:
-        o = arx_orders
-        out["armax"] = armax(tr, na=o["na"], nb=o["nb"], nc=1, nk=o["nk"], detrend=detrend)
-    if "nn" in models:
-        out["nn"], _ = select_narx(tr, va, key=key, hidden=_NN["hidden"], epochs=nn_epochs,
-                                   init_samples=va_init)  # fmt: skip
+    out = fit_families(tr, va, models=models, orders=orders, max_order=max_order,
+                       detrend=detrend, key=key, nn_epochs=nn_epochs, hidden=_NN["hidden"],
+                       init_samples=_init_samples(va.n_samples), progress=progress)  # fmt: skip
     out = {k: out[k] for k in models}
 
     # ------------------------------------------------------------------ orders, excitation

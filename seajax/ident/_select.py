@@ -20,15 +20,19 @@ whose simulation diverges or is undefined counts as infinitely bad.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Sequence
+
 import jax.random as jr
 import numpy as np
 
+from ._arx import armax, select_order
 from ._compare import compare
 from ._data import IOData
 from ._nn import nn
 from ._subspace import n4sid
 
-__all__ = ["free_run_error", "select_n4sid", "select_narx"]
+__all__ = ["free_run_error", "select_n4sid", "select_narx", "fit_families"]
 
 
 def free_run_error(model, data: IOData, init_samples: int) -> float:
@@ -58,16 +62,73 @@ def select_n4sid(train: IOData, validation: IOData, *, max_order: int, detrend: 
 
 
 def select_narx(train: IOData, validation: IOData, *, key, lags=(1, 2), n_starts: int = 2,
-                hidden: int = 10, epochs: int = 3000, init_samples: int):  # fmt: skip
+                hidden: int = 10, epochs: int = 3000, init_samples: int,
+                progress=None):  # fmt: skip
     """The NARX network (linear bypass, simulation-error training, early stopping on the
     validation block's free run) of the lags and start that simulates the validation
     block best; `(model, {(lag, start): error})`."""
     errors, models = {}, {}
     keys = jr.split(key, n_starts)
+    total, i = len(lags) * n_starts, 0
     for lag in lags:
         for s, k in enumerate(keys):
+            i += 1
+            if progress is not None:
+                progress(f"  network {i}/{total}: lags {lag}, start {s} ...")
             m = nn(train, validation, key=k, na=lag, nb=lag, hidden=hidden, epochs=epochs,
                    linear_bypass=True, loss="simulation").model  # fmt: skip
             models[lag, s], errors[lag, s] = m, free_run_error(m, validation, init_samples)
     best = min(errors, key=errors.get)
     return models[best], errors
+
+
+def fit_families(
+    train: IOData,
+    validation: IOData,
+    *,
+    models: Sequence[str],
+    orders: Sequence[int],
+    max_order: int,
+    detrend: bool,
+    key,
+    nn_epochs: int,
+    hidden: int,
+    init_samples: int,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """`{family: model}` of `identify`'s families (its docstring), each chosen on
+    `validation`; `progress` gets a line as each family starts and ends."""
+    say = progress or (lambda line: None)
+    t0 = time.perf_counter()
+
+    def done(what: str) -> None:
+        nonlocal t0
+        say(f"{what} done ({time.perf_counter() - t0:.1f} s)")
+        t0 = time.perf_counter()
+
+    out: dict = {}
+    arx_orders = None
+    if "arx" in models or "armax" in models:
+        say(f"arx: orders na, nb in {list(orders)} chosen on the order-selection block ...")
+        search = select_order(train, validation, na=orders, nb=orders, criterion="fit",
+                              detrend=detrend)  # fmt: skip
+        arx_orders = search.orders
+        if "arx" in models:
+            out["arx"] = search.model
+        done("arx")
+    if "ss" in models:
+        say(f"ss: n4sid of orders 1..{max_order}, the best free run chosen ...")
+        out["ss"], _ = select_n4sid(train, validation, max_order=max_order, detrend=detrend,
+                                    init_samples=init_samples)  # fmt: skip
+        done("ss")
+    if "armax" in models:
+        say("armax: prediction-error fit ...")
+        o = arx_orders
+        out["armax"] = armax(train, na=o["na"], nb=o["nb"], nc=1, nk=o["nk"], detrend=detrend)
+        done("armax")
+    if "nn" in models:
+        say(f"nn: NARX networks ({nn_epochs} epochs at most each), the best free run chosen")
+        out["nn"], _ = select_narx(train, validation, key=key, hidden=hidden, epochs=nn_epochs,
+                                   init_samples=init_samples, progress=say)  # fmt: skip
+        done("nn")
+    return out

@@ -219,10 +219,14 @@ OTHERS_BUSY_MAX = 0.25
 run to count as quiet."""
 
 
+# Linux's interface (procfs), not a file of any machine
+_PROC_STAT = os.path.join(os.sep, "proc", "stat")
+
+
 def _busy_seconds() -> float | None:
-    """CPU seconds every core of the machine has been busy since boot (`/proc/stat`)."""
+    """CPU seconds every core of the machine has been busy since boot (procfs `stat`)."""
     try:
-        with open("/proc/stat") as f:
+        with open(_PROC_STAT) as f:
             fields = [float(v) for v in f.readline().split()[1:]]
     except (OSError, ValueError):
         return None

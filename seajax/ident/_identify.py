@@ -47,7 +47,7 @@ from ._checks import (
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, min_record, split, split_sizes
-from ._select import fit_families
+from ._select import fit_families, mean_nrmse
 
 __all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES"]
 
@@ -119,12 +119,9 @@ class IdentifyResult(eqx.Module):
         """The family whose free run on the validation data is best: the lowest RMSE over
         each output's standard deviation (`nrmse_std`), averaged over the outputs; `None`
         when no family has that score defined (e.g. every simulation diverged)."""
-        best, best_v = None, np.inf
-        for fam, c in self.free_run.items():
-            vals = [c.scores.value("nrmse_std", i) for i in range(len(c.scores.output_names))]
-            if vals and all(v is not None for v in vals) and np.mean(vals) < best_v:
-                best, best_v = fam, float(np.mean(vals))
-        return best
+        errors = {fam: mean_nrmse(c.scores) for fam, c in self.free_run.items()}
+        finite = {fam: e for fam, e in errors.items() if np.isfinite(e)}
+        return min(finite, key=finite.get) if finite else None
 
     def scores(self) -> dict:
         """`{family: {"free-run": ..., "1-step": ..., "orders", "excitation", "warnings"}}`.

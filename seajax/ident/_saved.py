@@ -28,6 +28,7 @@ array missing or of another shape than its spec, a family not in the file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 import json
 import zipfile
@@ -94,11 +95,16 @@ class SavedModels:
 # ---------------------------------------------------------------------------- encoding
 
 
+@functools.cache
+def _default_final_activation():
+    """`eqx.nn.MLP`'s default final activation (the identity), asked of equinox once."""
+    return eqx.nn.MLP(1, 1, 1, 0, key=jr.PRNGKey(0)).final_activation
+
+
 def _encode(obj, key: str, arrays: dict, where: str):
     if isinstance(obj, eqx.nn.MLP):
         act = [n for n, f in _ACTIVATIONS.items() if obj.activation is f]
-        default_final = eqx.nn.MLP(1, 1, 1, 0, key=jr.PRNGKey(0)).final_activation
-        if not act or obj.final_activation is not default_final:
+        if not act or obj.final_activation is not _default_final_activation():
             raise ModelFileError(
                 f"{where}: an eqx.nn.MLP with activation {obj.activation!r} and final "
                 f"activation {obj.final_activation!r} cannot be saved; supported: activation "

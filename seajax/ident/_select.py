@@ -32,16 +32,22 @@ from ._data import IOData
 from ._nn import nn
 from ._subspace import n4sid
 
-__all__ = ["free_run_error", "select_n4sid", "select_narx", "fit_families"]
+__all__ = ["mean_nrmse", "free_run_error", "select_n4sid", "select_narx", "fit_families"]
+
+
+def mean_nrmse(scores) -> float:
+    """The selection criterion: RMSE over each output's std (`nrmse_std`) of `Scores`,
+    averaged over the outputs; `inf` where any is undefined."""
+    vals = [scores.value("nrmse_std", i) for i in range(len(scores.output_names))]
+    if not vals or any(v is None or not np.isfinite(v) for v in vals):
+        return float("inf")
+    return float(np.mean(vals))
 
 
 def free_run_error(model, data: IOData, init_samples: int) -> float:
-    """Mean over the outputs of the free-run RMSE / std of `data` (`inf` if undefined)."""
+    """`mean_nrmse` of the free run of `model` on `data` (x0 from `init_samples`)."""
     c = compare(model, data, horizon=None, init_samples=init_samples, warn=False)
-    vals = [c.scores.value("nrmse_std", i) for i in range(data.n_y)]
-    if any(v is None or not np.isfinite(v) for v in vals):
-        return float("inf")
-    return float(np.mean(vals))
+    return mean_nrmse(c.scores)
 
 
 def select_n4sid(train: IOData, validation: IOData, *, max_order: int, detrend: bool,

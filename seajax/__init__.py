@@ -138,6 +138,12 @@ from ._tune.constraints import decode_feasibility as decode_feasibility
 from ._tune.safe import DriveTuning as DriveTuning
 from ._tune.safe import SafetyWarning as SafetyWarning
 from ._tune.safe import safe_default as safe_default
+from ._tune.identified import IdentifiedTask as IdentifiedTask
+from ._tune.identified import ModelTuning as ModelTuning
+from ._tune.identified import DriveCheck as DriveCheck
+from ._tune.identified import identified_task as identified_task
+from ._tune.identified import tune_on_model as tune_on_model
+from ._tune.identified import verify_on_drive as verify_on_drive
 from ._tune.safe import tune_on_drive as tune_on_drive
 from ._tune.robust import RobustResult as RobustResult
 from ._tune.robust import tune_robust as tune_robust
@@ -167,10 +173,10 @@ from ._design.pareto import ParetoFront as ParetoFront
 from ._design.pareto import pareto_figure as pareto_figure
 from ._design.pareto import pareto_sweep as pareto_sweep
 from ._design.deploy import DiscreteController as DiscreteController
-from ._design.deploy import c_header as c_header
+from ._design.c_export import c_header as c_header
 from ._design.deploy import discrete_closed_loop as discrete_closed_loop
 from ._design.deploy import discretize_lqg as discretize_lqg
-from ._design.deploy import export_c_header as export_c_header
+from ._design.c_export import export_c_header as export_c_header
 from ._design.deploy import export_json as export_json
 from ._design.deploy import load_json as load_json
 from ._design.observer import LQEResult as LQEResult

@@ -29,6 +29,20 @@ def add_parser(sub) -> None:
                    help="PSO iterations (default [pso] n_iters; the paper's 1000)")
     t.add_argument("--seed", type=int, default=None, help="PRNG seed (default [run] seed)")
     t.add_argument("--json", default=None, help="write the result as JSON to this file")
+    t.add_argument("--model", default=None, metavar="FILE",
+                   help="design and tune the LQR on an identified linear model (a model file of "
+                        "`seajax identify --save`); with --plant stepper, verify the tuned "
+                        "controller on the drive (outputs named among x1, v1, x2, v2)")
+    t.add_argument("--family", default=None,
+                   help="with --model: the family of the file to use (default its chosen one)")
+    t.add_argument("--control", default=None,
+                   help="with --model: the input that is the motor force (default F_m if "
+                        "present, else the first)")
+    t.add_argument("--track", default=None,
+                   help="with --model: the output the reference step is for (default x2 if "
+                        "present, else the first)")
+    t.add_argument("--export", default=None, metavar="CONTROLLER.json",
+                   help="with --model: write the tuned controller (seajax.discrete_lqg/1 JSON)")
     t.set_defaults(func=cmd_tune)
 
 
@@ -50,12 +64,26 @@ def cmd_tune(args) -> int:
         raise UsageError("--safe needs --plant stepper (the envelope is measured on the drive)")
     if args.iters is not None and args.iters < 1:
         raise UsageError(f"--iters must be >= 1; got {args.iters}")
+    if args.model is None:
+        for flag in ("family", "control", "track", "export"):
+            if getattr(args, flag) is not None:
+                raise UsageError(f"--{flag} needs --model FILE")
+    elif args.safe:
+        raise UsageError("--safe is not available with --model (the identified model knows no "
+                         "envelope); the envelope is measured on the drive with --plant stepper")
+    for flag in ("export",):
+        if getattr(args, flag):
+            check_output_file(getattr(args, flag), what=f"--{flag}")
     t_start = time.perf_counter()
     cfg = load_cfg(args.config)
     params = params_from_config(cfg)
     c, ps = cfg["control"], cfg["pso"]
     if args.iters is not None:
         ps = dict(ps, n_iters=args.iters)
+    if args.model is not None:
+        from .tune_model import tune_model
+
+        return tune_model(args, cfg, params, ps, t_start)
     if args.parametrisation is None:
         args.parametrisation = "log_diag" if args.plant == "stepper" else "paper"
     if args.plant == "stepper":

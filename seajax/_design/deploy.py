@@ -23,7 +23,8 @@ $$\xi_{k+1} = \xi_k + \Delta t\,(C_i\hat x_{k|k} - r_k)\ \text{(frozen while } |
 there (`simulate_closed_loop`) against (a) its own discrete design model ("seajax's own
 discrete closed loop"), (b) the continuous linear plant between samples (sample and
 hold; diffrax, or the exact recurrence at a finer rate), (c) the stepper plant in torque
-mode (diffrax). `export_json` (atomic) and `export_c_header` write it out.
+mode (diffrax). `export_json` (atomic) and `seajax._design.c_export.export_c_header` write
+it out.
 """
 
 from __future__ import annotations
@@ -59,8 +60,6 @@ __all__ = [
     "controller_from_dict",
     "export_json",
     "load_json",
-    "c_header",
-    "export_c_header",
     "FORMAT",
 ]
 
@@ -77,14 +76,18 @@ def _f(x):
 class DiscreteController(AbstractDiscreteController):
     r"""A discrete LQG controller ready to deploy (module doc for the step equations).
 
-    A discrete controller of the closed-loop engine: state `[xhat (4); xi (n_i)]`, sensors
-    $y = C x + v$ (`n_v = n_y`), `step` once per `dt`.
+    A discrete controller of the closed-loop engine: state `[xhat (n_x); xi (n_i)]`,
+    sensors $y = C_s x + v$ (`n_v = n_y`), `step` once per `dt`.
 
-    **Fields:** `dt` (s), `Ad` `(4, 4)`, `Bd` `(4, 1)` (the design model, ZOH), `C`
-    `(n_y, 4)` sensors (m), `M` `(4, n_y)` measurement-update gain, `K` `(1, 4 + n_i)`
-    (N/m, N s/m, N/(m s)), `k_r` `(1,)` (N/m), `C_int` `(n_i, 4)`, `u_max` (N, force
-    limit), `limits` (resolved `SafetyLimits`), `regulator`/`estimator` (the designs,
-    or `None` after a JSON round trip).
+    **Fields:** `dt` (s), `Ad` `(n_x, n_x)`, `Bd` `(n_x, 1)` (the design model, ZOH), `C`
+    `(n_y, n_x)` its sensors (m), `M` `(n_x, n_y)` measurement-update gain, `K`
+    `(1, n_x + n_i)` (N/m, N s/m, N/(m s) for the physical model), `k_r` `(1,)` (N/m),
+    `C_int` `(n_i, n_x)`, `u_max` (N, force limit), `limits` (resolved `SafetyLimits`),
+    `regulator`/`estimator` (the designs, or `None` after a JSON round trip), `xhat0`
+    `(n_x,)` the estimate at rest (default zero), `sensors` `(n_y, 4)`: what the sensors
+    read of the SEA's mechanical state `[x1, v1, x2, v2]` (default `C`, for a design
+    model in those coordinates: `n_x = 4`; an identified model has states of its own,
+    `seajax.identified_task`).
     """
 
     dt: Float[Array, ""]
@@ -99,6 +102,26 @@ class DiscreteController(AbstractDiscreteController):
     limits: SafetyLimits
     regulator: LQRResult | None = None
     estimator: LQEResult | None = None
+    xhat0: Float[Array, " n_x"] | None = None
+    sensors: Float[Array, "n_y 4"] | None = None
+
+    def __check_init__(self):
+        n = self.Ad.shape[0]
+        shapes = {"Bd": (n, 1), "C": (self.C.shape[0], n), "M": (n, self.C.shape[0]),
+                  "K": (1, n + self.C_int.shape[0]), "C_int": (self.C_int.shape[0], n)}
+        if self.xhat0 is not None:
+            shapes["xhat0"] = (n,)
+        if self.sensors is not None:
+            shapes["sensors"] = (self.C.shape[0], 4)
+        for name, shape in shapes.items():
+            got = jnp.shape(getattr(self, name))
+            if got != shape:
+                raise ValueError(f"`DiscreteController.{name}` must have shape {shape} for "
+                                 f"n_x = {n}; got {got}")
+
+    @property
+    def n_x(self) -> int:
+        return self.Ad.shape[0]
 
     @property
     def n_i(self) -> int:
@@ -112,25 +135,28 @@ class DiscreteController(AbstractDiscreteController):
     def n_v(self) -> int:
         return self.C.shape[0]
 
-    def initial_state(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
-        """Controller state `[xhat (4), xi (n_i)]`, estimate `xhat0` (default zero)."""
-        xh = jnp.zeros(4, self.Ad.dtype) if xhat0 is None else _f(xhat0)
+    def initial_state(self, xhat0: Float[Array, " n_x"] | None = None) -> Float[Array, " n_c"]:
+        """Controller state `[xhat (n_x), xi (n_i)]`, estimate `xhat0` (default the
+        field `xhat0`, else zero)."""
+        if xhat0 is None:
+            xhat0 = self.xhat0
+        xh = jnp.zeros(self.n_x, self.Ad.dtype) if xhat0 is None else _f(xhat0)
         return jnp.concatenate([xh, jnp.zeros(self.n_i, self.Ad.dtype)])
 
-    def init(self, xhat0: Float[Array, " 4"] | None = None) -> Float[Array, " n_c"]:
+    def init(self, xhat0: Float[Array, " n_x"] | None = None) -> Float[Array, " n_c"]:
         """`initial_state(xhat0)`."""
         return self.initial_state(xhat0)
 
     def measure(self, x, v):
-        """The sensors at a sample: $y = C x + v$, m."""
-        return self.C @ x + v
+        """The sensors at a sample: $y = C_s x + v$, m (`C_s` = `sensors`, default `C`)."""
+        return (self.C if self.sensors is None else self.sensors) @ x + v
 
     def integrator(self, c):
-        return c[4:]
+        return c[self.n_x:]
 
     def step(self, state, y, r):
         """One sample: `(state, y (m), r (m)) -> (new state, u (N), v (N, before saturation))`."""
-        xh, xi = state[:4], state[4:]
+        xh, xi = state[:self.n_x], state[self.n_x:]
         xp = xh + self.M @ (y - self.C @ xh)
         v = -self.K @ jnp.concatenate([xp, xi]) + self.k_r * r
         u = jnp.clip(v, -self.u_max, self.u_max)
@@ -298,9 +324,13 @@ def _tolist(x):
     return np.asarray(x, dtype=float).tolist()
 
 
-def controller_to_dict(controller: DiscreteController, *, metadata: dict | None = None) -> dict:
-    """The controller as a JSON-able dict (format `FORMAT`; SI units, row-major matrices)."""
+def controller_to_dict(
+    controller: DiscreteController, *, metadata: dict | None = None, sensor_names=None
+) -> dict:
+    """The controller as a JSON-able dict (format `FORMAT`; SI units, row-major matrices;
+    `sensor_names` label the measurements, default from the sensor set)."""
     lim = controller.limits
+    physical = controller.sensors is None and controller.n_x == 4
     return {
         "format": FORMAT,
         "description": (
@@ -313,15 +343,19 @@ def controller_to_dict(controller: DiscreteController, *, metadata: dict | None 
             "y": "m",
             "r": "m",
             "u": "N",
-            "xhat": "[m, m/s, m, m/s]",
+            "xhat": "[m, m/s, m, m/s]" if physical else "the design model's own states",
             "xi": "m s",
         },  # fmt: skip
-        "state_names": ["x1", "v1", "x2", "v2"],
-        "sensor_names": ["x1 (motor encoder)", "x1 - x2 (spring deflection)"]
-        if controller.n_y == 2
+        "state_names": ["x1", "v1", "x2", "v2"] if physical
+        else [f"s{i}" for i in range(controller.n_x)],
+        "sensor_names": list(sensor_names) if sensor_names is not None
+        else ["x1 (motor encoder)", "x1 - x2 (spring deflection)"]
+        if controller.n_y == 2 and physical
         else [f"y{i}" for i in range(controller.n_y)],
         "anti_windup": "integrator frozen while the command saturates",
-        "n_x": 4,
+        "n_x": controller.n_x,
+        "xhat0": _tolist(controller.initial_state()[: controller.n_x]),
+        "sensors": None if controller.sensors is None else _tolist(controller.sensors),
         "n_y": controller.n_y,
         "n_i": controller.n_i,
         "dt": float(controller.dt),
@@ -343,154 +377,28 @@ def controller_from_dict(data: dict) -> DiscreteController:
     if data.get("format") != FORMAT:
         raise ValueError(f"`data['format']` must be {FORMAT!r}; got {data.get('format')!r}")
     a = lambda k: _f(np.asarray(data[k], dtype=float))  # noqa: E731
-    ni = int(data["n_i"])
-    C_int = a("C_int").reshape(ni, 4)
+    ni, nx = int(data["n_i"]), int(data.get("n_x", 4))
+    C_int = a("C_int").reshape(ni, nx)
+    opt = lambda k: None if data.get(k) is None else a(k)  # noqa: E731
     return DiscreteController(
-        dt=_f(data["dt"]), Ad=a("Ad"), Bd=a("Bd").reshape(4, 1), C=a("C"), M=a("M"),
-        K=a("K").reshape(1, 4 + ni), k_r=a("k_r").reshape(1), C_int=C_int,
-        u_max=_f(data["u_max"]), limits=SafetyLimits(**data["limits"]),
+        dt=_f(data["dt"]), Ad=a("Ad").reshape(nx, nx), Bd=a("Bd").reshape(nx, 1), C=a("C"),
+        M=a("M"), K=a("K").reshape(1, nx + ni), k_r=a("k_r").reshape(1), C_int=C_int,
+        u_max=_f(data["u_max"]), limits=SafetyLimits(**data["limits"]), xhat0=opt("xhat0"),
+        sensors=opt("sensors"),
     )  # fmt: skip
 
 
-def export_json(controller: DiscreteController, path, *, metadata: dict | None = None) -> Path:
+def export_json(
+    controller: DiscreteController, path, *, metadata: dict | None = None, sensor_names=None
+) -> Path:
     """Write the controller as JSON atomically (temporary file in the same folder, fsync,
     `os.replace`), so a reader never sees a half-written file. Returns the path."""
-    text = json.dumps(controller_to_dict(controller, metadata=metadata), indent=2)
+    text = json.dumps(
+        controller_to_dict(controller, metadata=metadata, sensor_names=sensor_names), indent=2
+    )
     return atomic_write_text(Path(path), text + "\n")
 
 
 def load_json(path) -> DiscreteController:
     """Read a controller written by `export_json`."""
     return controller_from_dict(json.loads(Path(path).read_text()))
-
-
-def _c(x) -> str:
-    return repr(float(x)) if np.isfinite(x) else ("HUGE_VAL" if x > 0 else "-HUGE_VAL")
-
-
-def _c_mat(M) -> str:
-    M = np.asarray(M, dtype=float)
-    rows = ["{" + ", ".join(f"{v:.17g}" for v in row) + "}" for row in M]
-    return "{\n    " + ",\n    ".join(rows) + "\n}"
-
-
-def _c_vec(v) -> str:
-    v = np.asarray(v, dtype=float).ravel()
-    return "{" + ", ".join(f"{x:.17g}" for x in v) + "}"
-
-
-def c_header(
-    controller: DiscreteController, *, prefix: str = "SEAJAX", guard: str | None = None
-) -> str:
-    r"""The controller as a self-contained C99 header (text).
-
-    `#define`s for the sizes, the sample time and the safety limits; `static const
-    double` arrays for the matrices; a state struct and two `static inline` functions:
-    `<prefix>_init(state)` and `<prefix>_step(state, y, r)` returning the force command
-    `u` (N) from the measurements `y` (m) and the reference `r` (m), the same step as
-    `DiscreteController.step`. `prefix` must be a C identifier (upper case).
-    """
-    if not (prefix.isidentifier() and prefix.upper() == prefix):
-        raise ValueError(f"`prefix` must be an upper-case C identifier; got {prefix!r}")
-    P, p = prefix, prefix.lower()
-    g = guard or f"{P}_CONTROLLER_H"
-    ny, ni = controller.n_y, controller.n_i
-    lim = controller.limits
-    K = np.asarray(controller.K, dtype=float).ravel()
-    ci = np.asarray(controller.C_int, dtype=float).reshape(ni, 4) if ni else np.zeros((1, 4))
-    limit_lines = []
-    for name, unit in (("max_interaction_force", "N"), ("max_deflection", "m"),
-                       ("min_bandwidth", "Hz"), ("max_bandwidth", "Hz"),
-                       ("stroke_min", "m"), ("stroke_max", "m"),
-                       ("max_speed", "rad/s"), ("max_force", "N"),
-                       ("max_voltage", "V")):  # fmt: skip
-        limit_lines.append(
-            f"#define {P}_LIMIT_{name.upper()} ({_c(np.asarray(getattr(lim, name)))}) /* {unit} */"
-        )
-    limits = "\n".join(limit_lines)
-    return f"""/*
- * {p}_controller.h: discrete LQG controller of the seajax series elastic actuator.
- * Generated by seajax (format {FORMAT}); do not edit by hand, re-export instead.
- *
- * Sensors y[0] = x1 (motor encoder, m), y[1] = x1 - x2 (spring deflection, m) for the
- * default sensor set; reference r = desired output position x2 (m); output u = screw
- * force command (N). Call {p}_step once per sample period {P}_DT (s).
- *
- * Per sample:  xp = xhat + M (y - C xhat)
- *              v  = -K [xp; xi] + KR r,   u = clip(v, -U_MAX, U_MAX)
- *              xi = xi + DT (CI xp - r)   (skipped while |v| > U_MAX: anti-windup)
- *              xhat = AD xp + BD u
- */
-#ifndef {g}
-#define {g}
-
-#define {P}_NX 4
-#define {P}_NY {ny}
-#define {P}_NI {ni}
-#define {P}_NS ({P}_NX + {P}_NI)
-#define {P}_DT ({float(controller.dt)!r}) /* s */
-#define {P}_U_MAX ({float(controller.u_max)!r}) /* N, force command limit */
-{limits}
-
-static const double {P}_AD[{P}_NX][{P}_NX] = {_c_mat(controller.Ad)};
-static const double {P}_BD[{P}_NX] = {_c_vec(controller.Bd)};
-static const double {P}_C[{P}_NY][{P}_NX] = {_c_mat(controller.C)};
-static const double {P}_M[{P}_NX][{P}_NY] = {_c_mat(controller.M)};
-static const double {P}_K[{P}_NS] = {_c_vec(K)};
-static const double {P}_KR = {float(np.asarray(controller.k_r)[0]):.17g};
-static const double {P}_CI[{P}_NI > 0 ? {P}_NI : 1][{P}_NX] = {_c_mat(ci)};
-
-/* Controller state: the predicted estimate xhat (m, m/s) and the integrator xi (m s). */
-typedef struct {{
-    double xhat[{P}_NX];
-    double xi[{P}_NI > 0 ? {P}_NI : 1];
-}} {p}_state;
-
-/* Zero the estimate and the integrator (actuator at rest at the origin). */
-static inline void {p}_init({p}_state *s)
-{{
-    int i;
-    for (i = 0; i < {P}_NX; ++i) s->xhat[i] = 0.0;
-    for (i = 0; i < ({P}_NI > 0 ? {P}_NI : 1); ++i) s->xi[i] = 0.0;
-}}
-
-/* One controller sample: measurements y[{P}_NY] (m) and reference r (m) in, force
- * command u (N) out, saturated at +-{P}_U_MAX; updates *s for the next sample. */
-static inline double {p}_step({p}_state *s, const double y[{P}_NY], double r)
-{{
-    double xp[{P}_NX], innov[{P}_NY], v = 0.0, u;
-    int i, j;
-    for (i = 0; i < {P}_NY; ++i) {{
-        innov[i] = y[i];
-        for (j = 0; j < {P}_NX; ++j) innov[i] -= {P}_C[i][j] * s->xhat[j];
-    }}
-    for (i = 0; i < {P}_NX; ++i) {{
-        xp[i] = s->xhat[i];
-        for (j = 0; j < {P}_NY; ++j) xp[i] += {P}_M[i][j] * innov[j];
-    }}
-    for (i = 0; i < {P}_NX; ++i) v -= {P}_K[i] * xp[i];
-    for (i = 0; i < {P}_NI; ++i) v -= {P}_K[{P}_NX + i] * s->xi[i];
-    v += {P}_KR * r;
-    u = v > {P}_U_MAX ? {P}_U_MAX : (v < -{P}_U_MAX ? -{P}_U_MAX : v);
-    if (v <= {P}_U_MAX && v >= -{P}_U_MAX) {{
-        for (i = 0; i < {P}_NI; ++i) {{
-            double e = -r;
-            for (j = 0; j < {P}_NX; ++j) e += {P}_CI[i][j] * xp[j];
-            s->xi[i] += {P}_DT * e;
-        }}
-    }}
-    for (i = 0; i < {P}_NX; ++i) {{
-        double acc = {P}_BD[i] * u;
-        for (j = 0; j < {P}_NX; ++j) acc += {P}_AD[i][j] * xp[j];
-        s->xhat[i] = acc;
-    }}
-    return u;
-}}
-
-#endif /* {g} */
-"""
-
-
-def export_c_header(controller: DiscreteController, path, *, prefix: str = "SEAJAX") -> Path:
-    """Write `c_header(controller, prefix=prefix)` atomically to `path`; returns the path."""
-    return atomic_write_text(Path(path), c_header(controller, prefix=prefix))

@@ -209,9 +209,10 @@ def phase_voltage(
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)  # NaN-free gradient at 0
 
 
-def _gain(A, b, c, w):
+def _gain(A, b, c, w, dt=None):
     n = A.shape[0]
-    M = 1j * w * jnp.eye(n, dtype=jnp.complex128 if A.dtype == jnp.float64 else jnp.complex64) - A
+    s = 1j * w if dt is None else jnp.exp(1j * w * dt)  # continuous, or discrete: z = e^{jw dt}
+    M = s * jnp.eye(n, dtype=jnp.complex128 if A.dtype == jnp.float64 else jnp.complex64) - A
     return jnp.abs(c @ jnp.linalg.solve(M, b.astype(M.dtype)))
 
 
@@ -225,8 +226,13 @@ def bandwidth(
     f_max: float = 1e3,
     n_grid: int = 200,
     n_bisect: int = 40,
+    dt: float | None = None,
 ) -> Float[Array, ""]:
     r"""First frequency where $|G(j\omega)|$ drops `dbdrop` dB below the DC gain, Hz.
+
+    `dt` (s): a discrete-time loop $x_{k+1} = A x_k + b r_k$ sampled every `dt`, its
+    response $G(e^{j\omega\,dt})$ (DC gain at $z = 1$, `A` Schur stable), searched up to
+    the Nyquist frequency at most; `None` (default): continuous time, as follows.
 
     $G(s) = c^T (sI - A)^{-1} b$ (single input, single output; `A` Hurwitz), python-control's
     `bandwidth` convention. A log grid of `n_grid` points on `[f_min, f_max]` brackets the
@@ -239,11 +245,15 @@ def bandwidth(
     A = _f(A)
     b, c = _f(b).astype(A.dtype), _f(c).astype(A.dtype)
     level = 10.0 ** (dbdrop / 20.0)
-    g0 = jnp.abs(c @ jnp.linalg.solve(-A, b))
+    if dt is None:
+        g0 = jnp.abs(c @ jnp.linalg.solve(-A, b))
+    else:
+        f_max = min(f_max, 0.5 / float(dt))
+        g0 = jnp.abs(c @ jnp.linalg.solve(jnp.eye(A.shape[0], dtype=A.dtype) - A, b))
     target = level * g0
 
     def g(logf):
-        return _gain(A, b, c, 2 * jnp.pi * jnp.exp(logf)) - target
+        return _gain(A, b, c, 2 * jnp.pi * jnp.exp(logf), dt) - target
 
     logs = jnp.linspace(np.log(f_min), np.log(f_max), n_grid)
     vals = jax.vmap(g)(jax.lax.stop_gradient(logs))
@@ -288,8 +298,9 @@ def safety_report(
     - `u_command`: the force command before saturation, N (default `result.u`; pass it
       when the loop saturates so that saturation counts as a violation).
     - `closed_loop`: `(A_cl, b_r, c_y)`: the closed-loop design model, reference input
-      column and output row for the bandwidth and stability; `None` skips both (margins
-      `+inf`, i.e. not checked).
+      column and output row for the bandwidth and stability, or `(A_cl, b_r, c_y, dt)`
+      for a sampled loop (Schur stability, the discrete response); `None` skips both
+      (margins `+inf`, i.e. not checked).
 
     **Returns:** a `SafetyReport`. jit-, vmap- and grad-able (peaks are `max`, whose
     gradient is that of the peak sample).
@@ -333,9 +344,13 @@ def envelope_report(peaks, limits: SafetyLimits, *, closed_loop=None) -> SafetyR
         bw_margin = jnp.asarray(jnp.inf, dtype)
         st_margin = jnp.asarray(jnp.inf, dtype)
     else:
-        A_cl, b_r, c_y = closed_loop
-        stable = is_hurwitz(A_cl)
-        bw = bandwidth(A_cl, b_r, c_y)
+        A_cl, b_r, c_y, *dt = closed_loop
+        if dt:  # a sampled loop (A_cl, b_r, c_y, dt)
+            stable = jnp.max(jnp.abs(jnp.linalg.eigvals(A_cl))) < 1.0
+            bw = bandwidth(A_cl, b_r, c_y, dt=float(dt[0]))
+        else:
+            stable = is_hurwitz(A_cl)
+            bw = bandwidth(A_cl, b_r, c_y)
         bw_margin = jnp.minimum(bw / limits.min_bandwidth - 1.0, 1.0 - bw / limits.max_bandwidth)
         bw_margin = jnp.where(jnp.isfinite(bw), bw_margin, -1.0)
         st_margin = jnp.where(stable, 1.0, -1.0).astype(dtype)

@@ -243,10 +243,12 @@ def test_cli_tune_on_a_model_file_verified_on_the_drive(tmp_path, capsys):
 
 
 def test_discrete_bandwidth_of_a_first_order_loop_is_the_closed_form():
-    """x+ = a x + (1 - a) r: |G| drops 3 dB where cos(w dt) = (1 + a^2 - 2 (1 - a)^2) / 2a."""
+    """x+ = a x + (1 - a) r: |G| = L = 10^(-3/20) where
+    cos(w dt) = (1 + a^2 - (1 - a)^2 / L^2) / 2a."""
     from seajax._design.safety import bandwidth
 
     a, dt = 0.95, 1e-3
-    w = np.arccos((1 + a**2 - 2 * (1 - a) ** 2) / (2 * a)) / dt
+    L = 10 ** (-3 / 20)
+    w = np.arccos((1 + a**2 - (1 - a) ** 2 / L**2) / (2 * a)) / dt
     f = bandwidth(jnp.array([[a]]), jnp.array([1 - a]), jnp.array([1.0]), dt=dt)
     assert_close(f, w / (2 * np.pi), rtol=1e-9, atol=0, what="bandwidth (Hz)")

@@ -333,9 +333,112 @@ print("EMPS, 100-step prediction: fit %.2f %%" % float(c.scores.fit[0]))
 """),
 ]
 
+NB06 = [
+    ("md", """
+# 06 - The paper's pipeline on a bench record: identify, tune on the model, check on the drive
+
+The paper identifies its actuator from input/output data and designs the LQR on the
+model. Here the whole chain runs as a user with a bench would run it: a record of the
+simulated stepper drive is written to CSV, `seajax identify` fits and saves the models,
+`seajax tune --model` tunes the LQI on the identified model and runs the tuned
+controller on the drive it came from. Set `SEAJAX_QUICK=1` for a shorter PSO.
+"""),
+    ("code", SETUP),
+    ("md", """
+## 1. The bench record
+
+`seajax.bench_record` runs the drive in closed loop under a holding controller (LQR by
+Bryson's rule), with random reference steps and a force dither, and records the applied
+force `F_m` and the encoder positions `x1`, `x2` (1 um noise).
+"""),
+    ("code", """
+import json
+import subprocess
+import tempfile
+from pathlib import Path
+
+from seajax import ident
+
+work = Path(tempfile.mkdtemp(prefix="seajax_bench_"))
+drive = seajax.pso_lqr_task(plant="stepper")  # the drive, its patient and envelope
+record = seajax.bench_record(drive, key=jr.PRNGKey(0), duration=4.0)
+csv = ident.write_csv(record, work / "bench.csv")
+fig, ax = plt.subplots(2, 1, figsize=(8, 4), sharex=True)
+ax[0].plot(record.t, record.u[:, 0]); ax[0].set_ylabel("F_m (N)")
+ax[1].plot(record.t, 1e3 * record.y); ax[1].set_ylabel("x1, x2 (mm)"); ax[1].set_xlabel("t (s)")
+plt.show()
+"""),
+    ("md", """
+## 2. Identify from the CSV, through the command
+
+The subspace model and ARX, scored on the held-back last 15 % of the record, saved with
+their names, units and sample time.
+"""),
+    ("code", """
+def run(*argv):
+    out = subprocess.run(["seajax", *argv], capture_output=True, text=True)
+    print(out.stdout[-2500:].replace(str(work), "<work>"))
+    assert out.returncode == 0, out.stderr
+    return out
+
+ident_run = run("identify", str(csv), "--inputs", "F_m", "--outputs", "x1,x2", "--time", "t",
+                "--model", "ss,arx", "--save", str(work / "bench.npz"))
+"""),
+    ("md", """
+## 3. Tune on the identified model, check on the drive
+
+The PSO-LQR task on the model (weights on its outputs, a Kalman filter from its noise
+model), then the tuned controller on the stepper drive with the paper's patient and
+forearm load.
+"""),
+    ("code", """
+iters = "100" if QUICK else "1000"
+run("tune", "--model", str(work / "bench.npz"), "--plant", "stepper", "--iters", iters,
+    "--json", str(work / "tuned.json"), "--export", str(work / "controller.json"))
+tuned = json.loads((work / "tuned.json").read_text())
+for k in ("model_cost", "stepper_ise", "bryson_stepper_ise", "safe", "violations",
+          "peak_interaction_force_N", "max_motor_speed_rpm", "bandwidth_Hz"):
+    print(f"{k:26s} {tuned[k]}")
+"""),
+    ("md", """
+## 4. The run on the drive
+
+The same controller through the library: `identified_task` rebuilds the design,
+`verify_on_drive` runs it on the drive. Beside it, LQR by Bryson's rule on the true model.
+"""),
+    ("code", """
+saved = ident.load_models(work / "bench.npz")
+task = seajax.identified_task(saved.model, input_names=saved.input_names,
+                              output_names=saved.output_names,
+                              force_limit=float(drive.force_limit))
+check = seajax.verify_on_drive(task, jnp.asarray(tuned["K"]), drive)
+design = drive.with_parametrisation("log_diag").design
+bryson = drive.simulate(design.gain(seajax.bryson_log_weights(design)).K)
+plt.figure(figsize=(8, 3))
+plt.plot(drive.ts, 1e3 * check.run.x[:, 2], label="tuned on the identified model")
+plt.plot(drive.ts, 1e3 * bryson.x[:, 2], label="LQR (Bryson) on the true model")
+plt.axhline(20, color="k", lw=0.5); plt.xlabel("t (s)"); plt.ylabel("x2 (mm)"); plt.legend()
+plt.show()
+print("ISE on the drive: tuned %.3e, Bryson %.3e m^2 s; safe: %s %s"
+      % (check.ise, float(design.dt * jnp.sum(bryson.error**2)), check.safe, check.violations))
+"""),
+    ("md", """
+What this shows: the identified model knows the force limit (the task clips the force)
+but nothing else of the envelope, so the weights that are best on the model drive the
+motor past its speed, voltage, force and interaction-force limits. The stepper drive is not the linear model
+either (detent torque, current loop): a record taken in closed loop with a free
+two-mass body identifies the rigid mode poorly in free run, and the loop that works on
+the drive in this one-second scenario can be unstable on the drive's linearisation.
+`seajax tune --model ... --plant stepper` reports this gap and warns when the controller
+is outside the envelope. Tuning inside the envelope needs the drive itself:
+`seajax tune --plant stepper --safe`.
+"""),
+]
+
 NOTEBOOKS = {
     "01_paper_reproduced": NB01,
     "02_gradient_tuning": NB02,
     "03_pso_sweeps": NB03,
     "04_measured_identification": NB04,
+    "06_identified_pipeline": NB06,
 }

@@ -138,6 +138,8 @@ from ._tune.constraints import decode_feasibility as decode_feasibility
 from ._tune.safe import DriveTuning as DriveTuning
 from ._tune.safe import SafetyWarning as SafetyWarning
 from ._tune.safe import safe_default as safe_default
+from ._tune.bench import bench_record as bench_record
+from ._tune.bench import DitheredController as DitheredController
 from ._tune.identified import IdentifiedTask as IdentifiedTask
 from ._tune.identified import ModelTuning as ModelTuning
 from ._tune.identified import DriveCheck as DriveCheck

@@ -196,6 +196,10 @@ def test_bad_inputs_are_named():
     drive = seajax.pso_lqr_task(plant="stepper")
     with pytest.raises(ValueError, match="not states of the SEA"):
         seajax.verify_on_drive(t, t.gain(jnp.array([30.0, 2.0])).K, drive)
+    with pytest.raises(ValueError, match="`duration`"):
+        seajax.bench_record(drive, key=jr.PRNGKey(0), duration=0.0)
+    with pytest.raises(ValueError, match="`dither`"):
+        seajax.bench_record(drive, key=jr.PRNGKey(0), dither=float("nan"))
 
 
 def _model_file(tmp_path):
@@ -252,3 +256,38 @@ def test_discrete_bandwidth_of_a_first_order_loop_is_the_closed_form():
     w = np.arccos((1 + a**2 - (1 - a) ** 2 / L**2) / (2 * a)) / dt
     f = bandwidth(jnp.array([[a]]), jnp.array([1 - a]), jnp.array([1.0]), dt=dt)
     assert_close(f, w / (2 * np.pi), rtol=1e-9, atol=0, what="bandwidth (Hz)")
+
+
+def test_write_csv_round_trips_through_load_csv(tmp_path):
+    from seajax.ident import IOData, load_csv, write_csv
+
+    rng = np.random.default_rng(0)
+    d = IOData(rng.normal(size=(50, 1)), rng.normal(size=(50, 2)) * 1e-3, 1e-3,
+               input_names=("F_m",), output_names=("x1", "x2"))  # fmt: skip
+    path = write_csv(d, tmp_path / "r.csv")
+    back = load_csv(path, inputs=["F_m"], outputs=["x1", "x2"], time="t")
+    assert_close(back.u, d.u, rtol=0, atol=0, what="u")
+    assert_close(back.y, d.y, rtol=0, atol=0, what="y")
+    assert back.dt == pytest.approx(1e-3, rel=1e-12)
+    with pytest.raises(ValueError, match="column names must differ"):
+        write_csv(d, tmp_path / "s.csv", time="x1")
+
+
+@pytest.mark.slow
+def test_bench_record_is_the_drive_under_a_dithered_controller():
+    """The record's force is what the drive applied and its outputs the drive's positions
+    (plus the stated noise); same key, same record."""
+    drive = seajax.pso_lqr_task(plant="stepper")
+    r1 = seajax.bench_record(drive, key=jr.PRNGKey(1), duration=0.5, noise_std=0.0)
+    r2 = seajax.bench_record(drive, key=jr.PRNGKey(1), duration=0.5, noise_std=0.0)
+    assert r1.input_names == ("F_m",) and r1.output_names == ("x1", "x2")
+    assert r1.n_samples == 501 and r1.dt == pytest.approx(1e-3)
+    assert_close(r1.y, r2.y, rtol=0, atol=0, what="same key")
+    u = np.asarray(r1.u)[:, 0]
+    assert np.max(np.abs(u)) <= float(drive.force_limit) + 1e-9
+    # the dither's +-2 N flips show in the applied force
+    assert np.std(np.diff(u)) > 0.5
+    # the holding loop keeps the SEA inside its stroke and near the references (2 cm)
+    assert np.max(np.abs(np.asarray(r1.y))) < 0.05
+    with pytest.raises(ValueError, match="`dither_hold`"):
+        seajax.bench_record(drive, key=jr.PRNGKey(1), dither_hold=0)

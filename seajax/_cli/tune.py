@@ -18,7 +18,8 @@ def add_parser(sub) -> None:
     t.add_argument("--parametrisation", choices=["paper", "log_diag"], default=None,
                    help="the weights searched: paper (Q = qI, R = r 1e-6; the default on the "
                         "linear model) or log_diag (log10 of diag Q and R; the default on the "
-                        "stepper, where no design of the paper's family is inside the envelope)")
+                        "stepper, where no design of the paper's family is inside the envelope, "
+                        "and with --model)")
     t.add_argument("--plant", choices=["linear", "stepper"], default="linear",
                    help="tune on the paper's linear model (default) or on the stepper drive "
                         "(sampled controller, the paper's patient, safety envelope measured)")

@@ -52,7 +52,7 @@ def tune_model(args, cfg, params, ps, t_start) -> int:
             model, control=control, track=args.track, input_names=saved.input_names,
             output_names=saved.output_names, reference=c["reference"], horizon=c["horizon"],
             effort_weight=c["effort_weight"], r_scale=c["r_scale"], force_limit=force_limit,
-            parametrisation=args.parametrisation or "paper", params=params,
+            parametrisation=args.parametrisation or "log_diag", params=params,
         )  # fmt: skip
     except ValueError as e:
         raise UsageError(f"{args.model}: {e}") from None

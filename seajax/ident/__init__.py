@@ -46,6 +46,7 @@ from ._identify import identify as identify
 from ._loaders import load_csv as load_csv
 from ._loaders import load_mat as load_mat
 from ._loaders import load_npz as load_npz
+from ._loaders import write_csv as write_csv
 from ._measured import cascaded_tanks_study as cascaded_tanks_study
 from ._measured import closed_loop_pd as closed_loop_pd
 from ._measured import emps_study as emps_study

@@ -1,4 +1,5 @@
-"""Loaders: an `IOData` from a CSV file, a NumPy `.npz` archive or a MATLAB `.mat` file.
+"""Loaders: an `IOData` from a CSV file, a NumPy `.npz` archive or a MATLAB `.mat` file,
+and `write_csv`, the CSV that `load_csv` (and `seajax identify`) reads back.
 
 Each reads named columns (`inputs`, `outputs`, and a `time` column or a sample time
 `dt`) and raises `ValueError` naming the file, the column and the row (and, for CSV, the
@@ -16,9 +17,26 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.io
 
+from .._io import atomic_write_text
 from ._data import IOData
 
-__all__ = ["load_csv", "load_npz", "load_mat"]
+__all__ = ["load_csv", "load_npz", "load_mat", "write_csv"]
+
+
+def write_csv(data: IOData, path, *, time: str = "t") -> str:
+    """Write `data` as CSV, atomically: a header row (`time`, the input names, the output
+    names), then one row a sample, every number with 17 significant digits (the float64
+    read back exactly). `load_csv(path, inputs=data.input_names, outputs=data.output_names,
+    time=time)` returns the same record. Returns the path written."""
+    if not isinstance(data, IOData):
+        raise ValueError(f"`data` must be an IOData; got {type(data).__name__}")
+    names = [time, *data.input_names, *data.output_names]
+    if len(set(names)) != len(names):
+        raise ValueError(f"column names must differ; got {names}")
+    cols = np.column_stack([np.asarray(data.t), np.asarray(data.u), np.asarray(data.y)])
+    lines = [",".join(names)] + [",".join(f"{v:.17g}" for v in row) for row in cols]
+    atomic_write_text(os.fspath(path), "\n".join(lines) + "\n")
+    return os.fspath(path)
 
 
 def _check_names(

@@ -45,8 +45,10 @@ def test_subspace_order_is_chosen_by_the_free_run_on_validation():
 def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
     """The benchmark's protocol on the shipped estimation record: fit on its first 700
     samples, score in free run on the other 324 as a separate record. The subspace
-    model is as good as ARX (measured: 0.946 V against 0.927 V) and the NARX network
-    better than a constant (1.44 V; the mean gives 2.44 V)."""
+    model is as good as ARX (measured: 0.946 V against 0.927 V), every family is within
+    1 V (the benchmark's bar for a usable model; the mean gives 2.44 V), and the NARX
+    network, chosen among structures and starts on the order-selection block, beats the
+    linear models (measured: 0.584 V)."""
     d = ident.load_cascaded_tanks()
     u, y = np.asarray(d.u), np.asarray(d.y)
     est = ident.IOData(u[:700], y[:700], d.dt, source="first 700")
@@ -56,4 +58,5 @@ def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
     constant = float(np.std(y[700 + 10:]))  # the best constant on the scored samples
     assert all(v < 0.75 * constant for v in rmse.values()), (rmse, constant)
     assert rmse["ss"] < 1.05 * rmse["arx"], rmse
-    assert r.best() in ("arx", "armax", "ss")
+    assert max(rmse.values()) < 1.0, rmse
+    assert rmse["nn"] < 0.75 and r.best() == "nn", rmse

@@ -58,6 +58,10 @@ from ._metrics import pearson as pearson
 from ._metrics import rmse as rmse
 from ._metrics import spearman as spearman
 from ._network import NNModel as NNModel
+from ._neural_ss import NeuralSSFit as NeuralSSFit
+from ._neural_ss import NeuralSSModel as NeuralSSModel
+from ._neural_ss import NeuralSSParams as NeuralSSParams
+from ._neural_ss import neural_ss as neural_ss
 from ._nn import NNFit as NNFit
 from ._nn import nn as nn
 from ._nss import NSSFit as NSSFit

@@ -207,8 +207,10 @@ def identify(
     `"ss"` (`n4sid` with stable A, the order in `1..max_order` that simulates that block
     best), `"arx"` (orders by validation fit, na and nb from `orders`), `"armax"` (na = nb
     = the ARX choice, nc = 1), `"nn"` (NARX, 10 neurons with a linear bypass, trained by
-    LM on the simulation error with early stopping; lags na = nb in {1, 2} and two
-    starts from `key`, the best free run on that block). Linear models estimate `x0` on
+    LM on the simulation error with early stopping; the structures of
+    `_select.NARX_CANDIDATES` (na, nb up to 2 and 4, the network on every regressor or
+    on the output lags only) and three starts from `key`, the best free run on that
+    block). Linear models estimate `x0` on
     the first 10 scored samples, NARX takes them as initial lags; those samples are not
     scored.
 

@@ -9,8 +9,12 @@ NARX models are chosen, as its ARX orders already are (`select_order`):
   dynamics: on the cascaded tanks (700 estimation samples) it gives `n_x = 1` and a free
   run no better than the mean, where orders 2-4 are as good as ARX.
 - `select_narx`: NARX networks trained on the **simulation** error (an output-error
-  model: what a free run needs), for output/input lags `lags` and `n_starts` keys, the
-  one with the lowest free-run error on the validation block.
+  model: what a free run needs), for the structures `NARX_CANDIDATES` (lags, and the
+  network on every regressor or on the output lags only) and `n_starts` keys, the one
+  with the lowest free-run error on the validation block. A simulation-error fit has
+  local minima and a network's free run varies with its start far more than a linear
+  model's (on the cascaded tanks, one start of a structure simulates to 0.3 V and
+  another of the same structure diverges), so several structures and starts are tried.
 
 The free-run error of a model is the RMSE over the output's standard deviation
 (`nrmse_std`), averaged over the outputs, with the initial state estimated on the
@@ -67,23 +71,38 @@ def select_n4sid(train: IOData, validation: IOData, *, max_order: int, detrend: 
     return models[min(finite, key=finite.get)], errors
 
 
-def select_narx(train: IOData, validation: IOData, *, key, lags=(1, 2), n_starts: int = 2,
-                hidden: int = 10, epochs: int = 3000, init_samples: int,
+NARX_CANDIDATES = ((1, 1, "all"), (2, 2, "all"), (2, 2, "outputs"), (2, 4, "outputs"))
+"""The NARX structures `identify` tries, `(na, nb, nonlinear)`: the network on every
+regressor, or on the output lags only with the inputs entering linearly (a model
+nonlinear in `y`, linear in `u`: a tank's outflow against its pump)."""
+
+
+def select_narx(train: IOData, validation: IOData, *, key, candidates=NARX_CANDIDATES,
+                n_starts: int = 3, hidden: int = 10, epochs: int = 3000, init_samples: int,
                 progress=None):  # fmt: skip
-    """The NARX network (linear bypass, simulation-error training, early stopping on the
-    validation block's free run) of the lags and start that simulates the validation
-    block best; `(model, {(lag, start): error})`."""
+    """The NARX network (linear bypass started at least squares, simulation-error
+    training, early stopping on the validation block's free run) of the structure
+    (`candidates`) and start that simulates the validation block best;
+    `(model, {(na, nb, nonlinear, start): error})`. A structure too large for the record
+    is skipped."""
     errors, models = {}, {}
     keys = jr.split(key, n_starts)
-    total, i = len(lags) * n_starts, 0
-    for lag in lags:
+    total, i = len(candidates) * n_starts, 0
+    for na, nb, nonlin in candidates:
         for s, k in enumerate(keys):
             i += 1
             if progress is not None:
-                progress(f"  network {i}/{total}: lags {lag}, start {s} ...")
-            m = nn(train, validation, key=k, na=lag, nb=lag, hidden=hidden, epochs=epochs,
-                   linear_bypass=True, loss="simulation").model  # fmt: skip
-            models[lag, s], errors[lag, s] = m, free_run_error(m, validation, init_samples)
+                progress(f"  network {i}/{total}: na {na}, nb {nb}, nonlinear in {nonlin}, "
+                         f"start {s} ...")  # fmt: skip
+            try:
+                m = nn(train, validation, key=k, na=na, nb=nb, hidden=hidden, epochs=epochs,
+                       linear_bypass=True, loss="simulation", nonlinear=nonlin).model  # fmt: skip
+            except ValueError:
+                if (na, nb) == (1, 1):
+                    raise
+                break  # this structure needs more samples than the record has
+            models[na, nb, nonlin, s] = m
+            errors[na, nb, nonlin, s] = free_run_error(m, validation, init_samples)
     best = min(errors, key=errors.get)
     return models[best], errors
 

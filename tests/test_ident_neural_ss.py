@@ -1,0 +1,63 @@
+"""The general neural state-space identifier `ident.neural_ss`."""
+
+from __future__ import annotations
+
+import jax
+import jax.random as jr
+import numpy as np
+import pytest
+
+from seajax import ident
+from seajax.ident._select import free_run_error
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _record(n, key, nonlinear):
+    """x+ = 0.9 x + 0.5 g(u), y = x + noise, g = tanh(2u) (nonlinear) or 2u."""
+    u = np.asarray(ident.random_steps(n, key=key, min_hold=5, max_hold=20, low=-1.5, high=1.5))
+    g = np.tanh(2 * u[:, 0]) if nonlinear else 2 * u[:, 0]
+    x, y = 0.0, np.empty(n)
+    for k in range(n):
+        y[k] = x
+        x = 0.9 * x + 0.5 * g[k]
+    y = y + 1e-3 * np.asarray(jr.normal(jr.fold_in(key, 1), (n,)))
+    return ident.IOData(u, y[:, None], 0.1)
+
+
+@pytest.fixture(scope="module")
+def blocks():
+    d = _record(900, jr.PRNGKey(0), nonlinear=True)
+    return d.slice(0, 600), d.slice(600, 750), d.slice(750, 900)
+
+
+def test_learns_a_static_input_nonlinearity_the_linear_model_misses(blocks):
+    tr, va, te = blocks
+    lin = ident.n4sid(tr, 1, stable=True, detrend=True)
+    fit = ident.neural_ss(tr, va, key=jr.PRNGKey(1), n_x=1, hidden=8, epochs=200)
+    e_lin, e_nn = free_run_error(lin, te, 10), free_run_error(fit.model, te, 10)
+    assert e_nn < 0.3 * e_lin, (e_nn, e_lin)
+    assert e_nn < 0.05, e_nn
+    # early stopping keeps the best validation free run: never worse than the start
+    assert float(np.nanmin(fit.val_rmse)) <= float(fit.val_rmse[0]) + 1e-12
+
+
+def test_predict_follows_the_protocol(blocks):
+    tr, va, te = blocks
+    m = ident.neural_ss(tr, va, key=jr.PRNGKey(1), n_x=1, hidden=4, epochs=5).model
+    y = m.predict(te, horizon=None, init_samples=10)
+    assert y.shape == (te.n_samples, 1) and np.all(np.isfinite(np.asarray(y)))
+    c = ident.compare(m, te, horizon=None, init_samples=10)
+    assert "first 10 samples" in c.scores.initial
+    with pytest.raises(ValueError, match="must be None"):
+        m.predict(te, horizon=1)
+
+
+def test_bad_arguments_are_named(blocks):
+    tr, va, _ = blocks
+    with pytest.raises(ValueError, match="`n_x`"):
+        ident.neural_ss(tr, va, key=jr.PRNGKey(0), n_x=0)
+    with pytest.raises(ValueError, match="`init_samples`"):
+        ident.neural_ss(tr, va.slice(0, 5), key=jr.PRNGKey(0), init_samples=10)
+    with pytest.raises(ValueError, match="`validation` must be one IOData"):
+        ident.neural_ss(tr, [va], key=jr.PRNGKey(0))

@@ -60,3 +60,32 @@ def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
     assert rmse["ss"] < 1.05 * rmse["arx"], rmse
     assert max(rmse.values()) < 1.0, rmse
     assert rmse["nn"] < 0.75 and r.best() == "nn", rmse
+
+
+@pytest.mark.slow
+def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
+    """`seajax identify` with every family and the two-tank structure of the neural state
+    space, under the benchmark's protocol (fit on the first 700 samples, score in free run
+    on the other 324 as a separate record): the best family within 0.30 V, every family
+    within 1 V (measured at seed 0: nss 0.284 V, NARX 0.584 V, ARMAX 0.922 V, ARX 0.927 V,
+    ss 0.947 V)."""
+    import json
+
+    from seajax import cli
+
+    d = ident.load_cascaded_tanks()
+    u, y = np.asarray(d.u, dtype=float)[:, 0], np.asarray(d.y, dtype=float)[:, 0]
+    for name, sl in (("est", slice(0, 700)), ("val", slice(700, None))):
+        rows = [f"{a!r},{b!r}" for a, b in zip(u[sl].tolist(), y[sl].tolist())]
+        (tmp_path / f"{name}.csv").write_text("u,y\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "s.json"
+    rc = cli.main(["identify", str(tmp_path / "est.csv"), "--validate",
+                   str(tmp_path / "val.csv"), "--inputs", "u", "--outputs", "y", "--ts",
+                   str(d.dt), "--model", "ss,arx,armax,nn,nss", "--nss-structure", "cascade",
+                   "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    s = json.loads(out.read_text())
+    fams = ("ss", "arx", "armax", "nn", "nss")
+    rmse = {f: s[f]["free-run"]["outputs"]["y"]["rmse"] for f in fams}
+    assert min(rmse.values()) <= 0.30 and rmse["nss"] == min(rmse.values()), rmse
+    assert max(rmse.values()) < 1.0, rmse

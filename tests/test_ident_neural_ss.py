@@ -61,3 +61,49 @@ def test_bad_arguments_are_named(blocks):
         ident.neural_ss(tr, va.slice(0, 5), key=jr.PRNGKey(0), init_samples=10)
     with pytest.raises(ValueError, match="`validation` must be one IOData"):
         ident.neural_ss(tr, [va], key=jr.PRNGKey(0))
+
+
+def test_saved_and_loaded_bit_for_bit(blocks, tmp_path):
+    import equinox as eqx
+
+    tr, va, te = blocks
+    m = ident.neural_ss(tr, va, key=jr.PRNGKey(1), n_x=2, hidden=4, epochs=5).model
+    path = ident.save_models(tmp_path / "m.npz", {"nss": m}, dt=tr.dt)
+    back = ident.load_model(path)
+    assert type(back) is type(m) and bool(eqx.tree_equal(back, m))
+    np.testing.assert_array_equal(np.asarray(m.predict(te, init_samples=10)),
+                                  np.asarray(back.predict(te, init_samples=10)))  # fmt: skip
+
+
+def test_identify_offers_the_family_with_its_structure(blocks):
+    tr, va, te = blocks
+    d = ident.IOData(np.concatenate([np.asarray(tr.u), np.asarray(va.u)]),
+                     np.concatenate([np.asarray(tr.y), np.asarray(va.y)]), tr.dt)  # fmt: skip
+    with pytest.raises(ValueError, match="`nss_structure`"):
+        ident.identify(d, te, key=jr.PRNGKey(0), models=("nss",), nss_structure="tanks")
+    two = ident.IOData(np.asarray(d.u), np.concatenate([np.asarray(d.y)] * 2, axis=1), d.dt)
+    with pytest.raises(ValueError, match="one input and one output"):
+        ident.identify(two, key=jr.PRNGKey(0), models=("nss",), nss_structure="cascade")
+    assert "nss" in ident.FAMILIES and "nss" not in ident.MODEL_FAMILIES
+
+
+@pytest.mark.slow
+def test_identify_nss_general_simulates_and_reports_its_orders(blocks):
+    tr, va, te = blocks
+    d = ident.IOData(np.concatenate([np.asarray(tr.u), np.asarray(va.u)]),
+                     np.concatenate([np.asarray(tr.y), np.asarray(va.y)]), tr.dt)  # fmt: skip
+    r = ident.identify(d, te, key=jr.PRNGKey(0), models=("ss", "nss"))
+    assert r.orders["nss"]["structure"] == "general"
+    rm = {f: c.scores.value("rmse") for f, c in r.free_run.items()}
+    assert rm["nss"] < 0.5 * rm["ss"], rm  # the static nonlinearity, learnt
+    assert r.one_step["nss"].scores.horizon == "free-run"  # no predictor: its free run
+
+
+def test_cli_nss_structure_needs_the_family(tmp_path, capsys):
+    from seajax import cli
+
+    f = tmp_path / "r.csv"
+    f.write_text("u,y\n" + "\n".join(f"{k % 3},{k % 5}" for k in range(50)) + "\n")
+    rc = cli.main(["identify", str(f), "--inputs", "u", "--outputs", "y", "--ts", "1",
+                   "--model", "arx", "--nss-structure", "cascade"])  # fmt: skip
+    assert rc == 2 and "--nss-structure needs" in capsys.readouterr().err

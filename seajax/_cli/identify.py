@@ -25,7 +25,11 @@ def add_parser(sub) -> None:
     i.add_argument("--ts", "--dt", dest="dt", type=float, default=None, metavar="SECONDS",
                    help="sample time (s), without --time")
     i.add_argument("--model", "--models", dest="models", default="all", metavar="FAMILIES",
-                   help="comma-separated families among ss, arx, armax, nn, or all (default)")
+                   help="comma-separated families among ss, arx, armax, nn, nss, or all (the "
+                        "default: ss, arx, armax, nn; the neural state space nss on request)")
+    i.add_argument("--nss-structure", choices=["general", "cascade"], default="general",
+                   help="with --model nss: general (a state network on a linear state space, "
+                        "any inputs and outputs) or cascade (two tanks in series, SISO)")
     i.add_argument("--epochs", type=int, default=3000, help="network training epochs")
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--json", default=None, help="write the scores as JSON to this file")
@@ -41,7 +45,7 @@ def cmd_identify(args) -> int:
 
     import jax.random as jr
 
-    from ..ident import MODEL_FAMILIES, identify, save_models
+    from ..ident import FAMILIES, MODEL_FAMILIES, identify, save_models
 
     if args.json:
         check_output_file(args.json, what="--json")
@@ -61,11 +65,13 @@ def cmd_identify(args) -> int:
         if len(models) > 1:
             raise UsageError(f"--model: 'all' stands alone; got {args.models!r}")
         models = list(MODEL_FAMILIES)
-    unknown = [m for m in models if m not in MODEL_FAMILIES]
+    unknown = [m for m in models if m not in FAMILIES]
     if unknown:
         raise UsageError(f"--model: unknown famil{'y' if len(unknown) == 1 else 'ies'} "
-                         f"{', '.join(unknown)}; choose among {', '.join(MODEL_FAMILIES)} "
+                         f"{', '.join(unknown)}; choose among {', '.join(FAMILIES)} "
                          "or all")  # fmt: skip
+    if args.nss_structure != "general" and "nss" not in models:
+        raise UsageError("--nss-structure needs --model with nss")
     second = None
     if args.validate is not None:
         second = _record_path(args.validate, "--validate: ")
@@ -77,7 +83,8 @@ def cmd_identify(args) -> int:
         data = _load_record(path, inputs, outputs, args)
         validation = None if second is None else _load_record(second, inputs, outputs, args)
         res = identify(data, validation, key=jr.PRNGKey(args.seed), models=models,
-                       nn_epochs=args.epochs, progress=_progress)  # fmt: skip
+                       nn_epochs=args.epochs, progress=_progress,
+                       nss_structure=args.nss_structure)  # fmt: skip
     except ValueError as e:
         raise UsageError(str(e)) from None
     where = (f"on {second.name}" if second is not None

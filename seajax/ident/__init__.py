@@ -40,6 +40,7 @@ from ._datasets import load_cascaded_tanks as load_cascaded_tanks
 from ._datasets import load_emps as load_emps
 from ._generate import elbow_load as elbow_load
 from ._generate import sea_dataset as sea_dataset
+from ._identify import FAMILIES as FAMILIES
 from ._identify import MODEL_FAMILIES as MODEL_FAMILIES
 from ._identify import IdentifyResult as IdentifyResult
 from ._identify import identify as identify

@@ -47,11 +47,14 @@ from ._checks import (
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, min_record, split, split_sizes
-from ._select import fit_families, mean_nrmse
+from ._select import NSS_STRUCTURES, fit_families, mean_nrmse, nss_orders
 
-__all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES"]
+__all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES", "FAMILIES"]
 
 MODEL_FAMILIES = ("ss", "arx", "armax", "nn")
+"""The families `identify` fits by default (`seajax identify --model all`)."""
+FAMILIES = (*MODEL_FAMILIES, "nss")
+"""Every family `identify` knows: the defaults and the neural state space (on request)."""
 _NN = dict(na=2, nb=2, hidden=10)  # the NARX network `identify` trains
 
 
@@ -170,6 +173,9 @@ def _needs(models, n_u: int, n_y: int, max_order: int, o: int) -> dict:
     if "nn" in models:
         p = _nn_params(n_u, n_y)
         need["nn"] = (2 + p + 1, f"NARX 2-{_NN['hidden']}-{n_y} with bypass: {p} parameters")
+    if "nss" in models:
+        need["nss"] = (2 * 2 * 3 + 3 + 2 + 20, "neural state space: n4sid of order 3 and a "
+                       "simulation of at least 20 samples")  # fmt: skip
     return need
 
 
@@ -195,6 +201,7 @@ def identify(
     nn_epochs: int = 3000,
     orders: Sequence[int] = (1, 2, 3, 4),
     progress: Callable[[str], None] | None = None,
+    nss_structure: str = "general",
 ) -> IdentifyResult:
     """Identify `data` with each family in `models` and score it on the validation data.
 
@@ -210,9 +217,11 @@ def identify(
     LM on the simulation error with early stopping; the structures of
     `_select.NARX_CANDIDATES` (na, nb up to 2 and 4, the network on every regressor or
     on the output lags only) and three starts from `key`, the best free run on that
-    block). Linear models estimate `x0` on
-    the first 10 scored samples, NARX takes them as initial lags; those samples are not
-    scored.
+    block); on request `"nss"` (`_select.select_nss`: `nss_structure="general"`, a state
+    network on n4sid's model, `ident.neural_ss`, or `"cascade"`, the two-tank `ident.nss`,
+    SISO; several starts; its 1-step row is its free run). Linear models estimate `x0` on
+    the first 10 scored samples, NARX takes them as initial lags, nss models estimate
+    their state there; those samples are not scored.
 
     `progress`: called with a line as each family's fit starts and ends (with the
     seconds it took), and for each network the NARX selection trains.
@@ -234,14 +243,19 @@ def identify(
         raise ValueError(f"`validation` must be an IOData or None; got {type(validation).__name__}")
     if isinstance(models, str):
         raise ValueError(
-            f"`models` must be a sequence of family names from {MODEL_FAMILIES}, e.g. "
+            f"`models` must be a sequence of family names from {FAMILIES}, e.g. "
             f"[{models!r}]; got the string {models!r}"
         )
     models = list(dict.fromkeys(models))
-    bad = [m for m in models if m not in MODEL_FAMILIES]
+    bad = [m for m in models if m not in FAMILIES]
     if bad or not models:
+        raise ValueError(f"`models` must be a non-empty subset of {FAMILIES}; got {list(models)}")
+    if nss_structure not in NSS_STRUCTURES:
+        raise ValueError(f"`nss_structure` must be one of {NSS_STRUCTURES}; got {nss_structure!r}")
+    if "nss" in models and nss_structure == "cascade" and (data.n_u, data.n_y) != (1, 1):
         raise ValueError(
-            f"`models` must be a non-empty subset of {MODEL_FAMILIES}; got {list(models)}"
+            f"`nss_structure='cascade'` (two tanks in series) needs one input and one output; "
+            f"{data.source or '`data`'} has {data.n_u} and {data.n_y}"
         )
     try:
         orders = tuple(orders)
@@ -341,7 +355,8 @@ def identify(
     # ------------------------------------------------------------------ fit
     out = fit_families(tr, va, models=models, orders=orders, max_order=max_order,
                        detrend=detrend, key=key, nn_epochs=nn_epochs, hidden=_NN["hidden"],
-                       init_samples=_init_samples(va.n_samples), progress=progress)  # fmt: skip
+                       init_samples=_init_samples(va.n_samples), nss_structure=nss_structure,
+                       progress=progress)  # fmt: skip
     out = {k: out[k] for k in models}
 
     # ------------------------------------------------------------------ orders, excitation
@@ -355,6 +370,12 @@ def identify(
             fitted[fam] = {"n_x": nx}
             need_pe[fam], why_pe[fam] = 2 * nx, f"2 n_x, n_x = {nx}"
             n_params[fam] = nx * (nx + data.n_u + 2 * data.n_y)
+        elif fam == "nss":
+            fitted[fam] = nss_orders(m)
+            nx = fitted[fam]["n_x"]
+            need_pe[fam], why_pe[fam] = 2 * nx, f"2 n_x, n_x = {nx}, necessary only"
+            n_params[fam] = int(sum(x.size for x in jax.tree_util.tree_leaves(
+                eqx.filter(m.params, eqx.is_inexact_array))))  # fmt: skip
         elif fam in ("arx", "armax"):
             fitted[fam] = {k: int(v) for k, v in m.orders.items()}
             nb = fitted[fam]["nb"]
@@ -431,9 +452,11 @@ def identify(
         k: compare(m, te, horizon=None, init_samples=init, name=k, warn=False)
         for k, m in out.items()
     }
-    one = {
-        k: compare(m, te, horizon=1, init_samples=init, name=k, warn=False) for k, m in out.items()
-    }
+    one = {  # an output-error model (nss) has no predictor: its free run stands there
+        k: compare(m, te, horizon=None if k == "nss" else 1, init_samples=init, name=k,
+                   warn=False)
+        for k, m in out.items()
+    }  # fmt: skip
     groups: dict = {}
     fams_of: dict = {}
     for comps in (free, one):

@@ -43,6 +43,7 @@ import numpy as np
 from .._io import atomic_write_bytes
 from ._arx import PolyModel
 from ._network import NNModel
+from ._neural_ss import NeuralSSModel, NeuralSSParams
 from ._nss import CascadeParams, NSSModel
 from ._statespace import StateSpaceModel
 
@@ -53,7 +54,8 @@ __all__ = [
 
 MODEL_FILE_FORMAT = "seajax.ident_models/1"
 _META = "__meta__"
-_CLASSES = {c.__name__: c for c in (StateSpaceModel, PolyModel, NNModel, NSSModel, CascadeParams)}
+_CLASSES = {c.__name__: c for c in (StateSpaceModel, PolyModel, NNModel, NSSModel, CascadeParams,
+                                     NeuralSSModel, NeuralSSParams)}
 _ACTIVATIONS = {"tanh": jnp.tanh}
 
 

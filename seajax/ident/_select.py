@@ -33,10 +33,13 @@ import numpy as np
 from ._arx import armax, select_order
 from ._compare import compare
 from ._data import IOData
+from ._neural_ss import neural_ss
 from ._nn import nn
+from ._nss import nss
 from ._subspace import n4sid
 
-__all__ = ["mean_nrmse", "free_run_error", "select_n4sid", "select_narx", "fit_families"]
+__all__ = ["mean_nrmse", "free_run_error", "select_n4sid", "select_narx", "select_nss",
+           "nss_orders", "NSS_STRUCTURES", "fit_families"]
 
 
 def mean_nrmse(scores) -> float:
@@ -107,6 +110,47 @@ def select_narx(train: IOData, validation: IOData, *, key, candidates=NARX_CANDI
     return models[best], errors
 
 
+NSS_STRUCTURES = ("general", "cascade")
+"""The neural state-space forms `identify` offers: `"general"` (`neural_ss`: any inputs
+and outputs, `n_x` in 1..3) and `"cascade"` (`nss`: two tanks in series, SISO)."""
+
+
+def select_nss(train: IOData, validation: IOData, *, key, structure: str = "general",
+               n_starts: int = 3, init_samples: int, progress=None):  # fmt: skip
+    """The neural state-space model of `structure` (`NSS_STRUCTURES`) whose free run on
+    the validation block is best over its candidates: `"general"` `n_x` in 1..3, `"cascade"`
+    both pump-gain starts (`nss(init=...)`), each with `n_starts` keys;
+    `(model, {candidate: error})`."""
+    if structure not in NSS_STRUCTURES:
+        raise ValueError(f"`nss_structure` must be one of {NSS_STRUCTURES}; got {structure!r}")
+    if structure == "cascade":
+        cands = [("init", v) for v in ("unit", "steady-state")]
+    else:
+        cands = [("n_x", n) for n in (1, 2, 3)]
+    errors, models = {}, {}
+    keys = jr.split(key, n_starts)
+    total, i = len(cands) * n_starts, 0
+    for name, v in cands:
+        for s, k in enumerate(keys):
+            i += 1
+            if progress is not None:
+                progress(f"  nss {structure} {i}/{total}: {name} {v}, start {s} ...")
+            if structure == "cascade":
+                m = nss(train, validation, key=k, init=v, init_samples=init_samples, hidden=8).model
+            else:
+                m = neural_ss(train, validation, key=k, n_x=v, init_samples=init_samples).model
+            models[v, s], errors[v, s] = m, free_run_error(m, validation, init_samples)
+    best = min(errors, key=errors.get)
+    return models[best], errors
+
+
+def nss_orders(m) -> dict:
+    """What `identify` reports of a neural state-space model: structure, states, units."""
+    if hasattr(m, "level_mean"):  # the two-tank cascade
+        return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1])}
+    return {"structure": "general", "n_x": int(m.n_x), "hidden": int(m.params.b1.shape[0])}
+
+
 def fit_families(
     train: IOData,
     validation: IOData,
@@ -119,6 +163,7 @@ def fit_families(
     nn_epochs: int,
     hidden: int,
     init_samples: int,
+    nss_structure: str = "general",
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """`{family: model}` of `identify`'s families (its docstring), each chosen on
@@ -156,4 +201,10 @@ def fit_families(
         out["nn"], _ = select_narx(train, validation, key=key, hidden=hidden, epochs=nn_epochs,
                                    init_samples=init_samples, progress=say)  # fmt: skip
         done("nn")
+    if "nss" in models:
+        say(f"nss: neural state space ({nss_structure}), the best free run chosen")
+        out["nss"], _ = select_nss(train, validation, key=jr.fold_in(key, 7),
+                                   structure=nss_structure, init_samples=init_samples,
+                                   progress=say)  # fmt: skip
+        done("nss")
     return out

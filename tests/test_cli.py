@@ -270,3 +270,32 @@ def test_tune_command(tmp_path, capsys):
     assert 8.5468e-05 <= res["best_fitness"] <= 8.7645e-05
     assert res["n_evaluations"] == 6 * 30
     assert all(1.0 <= p <= 100.0 for p in res["best_position"])
+
+
+def test_identify_recovers_a_four_state_mimo_system_through_validate(tmp_path):
+    """A stable 4-state, 2-input, 2-output system in a random basis (poles 0.9, 0.7,
+    0.5 +- 0.3j), noise free: the subspace model chosen by the command simulates the
+    separate validation record with a fit above 99 % on both outputs."""
+    import numpy as np
+
+    rng = np.random.default_rng(4)
+    Ad = np.array([[0.9, 0, 0, 0], [0, 0.7, 0, 0], [0, 0, 0.5, 0.3], [0, 0, -0.3, 0.5]])
+    T = rng.standard_normal((4, 4)) + 2 * np.eye(4)
+    A, B, C = T @ Ad @ np.linalg.inv(T), rng.standard_normal((4, 2)), rng.standard_normal((2, 4))
+    for name, seed, n in (("est.csv", 0, 600), ("val.csv", 1, 300)):
+        u = np.random.default_rng(seed).standard_normal((n, 2))
+        x, y = np.zeros(4), []
+        for k in range(n):
+            y.append(C @ x)
+            x = A @ x + B @ u[k]
+        np.savetxt(tmp_path / name, np.column_stack([u, y]), delimiter=",",
+                   header="u1,u2,y1,y2", comments="")  # fmt: skip
+    out = tmp_path / "s.json"
+    rc = cli.main(["identify", str(tmp_path / "est.csv"), "--validate",
+                   str(tmp_path / "val.csv"), "--inputs", "u1,u2", "--outputs", "y1,y2", "--ts",
+                   "0.01", "--model", "ss", "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    s = json.loads(out.read_text())["ss"]
+    assert s["orders"]["n_x"] >= 4  # noise free, higher orders simulate as well
+    fits = [s["free-run"]["outputs"][y]["fit"] for y in ("y1", "y2")]
+    assert min(fits) > 99.0, fits

@@ -191,6 +191,8 @@ def test_bad_inputs_are_named():
         seajax.identified_task(dataclasses.replace(m, D=np.ones((2, 1))))
     with pytest.raises(ValueError, match="`parametrisation`"):
         seajax.identified_task(m, parametrisation="diag")
+    with pytest.raises(ValueError, match="`noise_cov` is zero"):
+        seajax.identified_task(dataclasses.replace(m, noise_cov=np.zeros((2, 2))))
     t = seajax.identified_task(m, output_names=("a", "b"))
     assert t.sensors is None
     drive = seajax.pso_lqr_task(plant="stepper")

@@ -63,8 +63,9 @@ def tune_model(args, cfg, params, ps, t_start) -> int:
     out = {
         "model_file": str(args.model), "family": family,
         "verified_on": "stepper" if drive is not None else None,
-        "parametrisation": task.parametrisation, "control": saved.input_names[
-            list(saved.input_names).index(control)] if isinstance(control, str) else control,
+        "parametrisation": task.parametrisation,
+        "control": control if isinstance(control, str) or not saved.input_names
+        else saved.input_names[control],
         "track": (saved.output_names or [None] * (task.track + 1))[task.track],
         "n_x": task.n_x, "dt": float(task.dt),
         "best_position": np.asarray(res.position).tolist(),

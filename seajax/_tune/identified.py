@@ -304,8 +304,8 @@ def identified_task(
     estimator's input disturbance; `limits` exported with the controller (default
     `SafetyLimits()`), resolved against `params` (the drive, default `SEAParams()`);
     `sensors`: `"auto"` (from the output names when they are states of the SEA, else
-    `None`: no drive to run on),
-    `None`, or an `(n_y, 4)` array; `parametrisation` `"paper"` or `"log_diag"`.
+    `None`: no drive to run on), `None`, or an `(n_y, 4)` array; `parametrisation`
+    `"paper"` or `"log_diag"`.
 
     **Raises** `ValueError` naming the argument: not a linear model, a bad input/output
     name or index, a control input that feeds through (`D` column non-zero), a bad
@@ -358,6 +358,11 @@ def identified_task(
     A, B_u, C = ss.A, ss.B[:, iu : iu + 1], ss.C
     G = jnp.concatenate([ss.K, B_u], axis=1)
     Lam = 0.5 * (ss.noise_cov + ss.noise_cov.T)
+    if not float(jnp.trace(Lam)) > 0:
+        raise ValueError(
+            "the model's innovation covariance `noise_cov` is zero: the Kalman filter needs "
+            "the identified noise model (identify gives it for ss, ARX and ARMAX)"
+        )
     Lam = Lam + 1e-12 * jnp.trace(Lam) / n_y * jnp.eye(n_y, dtype=A.dtype)
     QN = jax.scipy.linalg.block_diag(Lam, jnp.eye(1, dtype=A.dtype) * load_std**2)
     est = dlqe(A, G, C, QN, Lam, throw=False)

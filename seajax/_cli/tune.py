@@ -72,9 +72,8 @@ def cmd_tune(args) -> int:
     elif args.safe:
         raise UsageError("--safe is not available with --model (the identified model knows no "
                          "envelope); the envelope is measured on the drive with --plant stepper")
-    for flag in ("export",):
-        if getattr(args, flag):
-            check_output_file(getattr(args, flag), what=f"--{flag}")
+    if args.export:
+        check_output_file(args.export, what="--export")
     t_start = time.perf_counter()
     cfg = load_cfg(args.config)
     params = params_from_config(cfg)

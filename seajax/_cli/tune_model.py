@@ -8,18 +8,18 @@ import time
 
 from .._io import atomic_write_text
 from .common import UsageError
+from .tune import _bryson_on_drive
 
 
 def tune_model(args, cfg, params, ps, t_start) -> int:
     """Tune on the model of `args.model`; with `--plant stepper`, verify on the drive."""
-    import jax.numpy as jnp
     import jax.random as jr
     import numpy as np
 
     from .._design.deploy import export_json
     from .._tune.identified import identified_task, tune_on_model, verify_on_drive
     from .._tune.options import PSOOptions
-    from .._tune.task import bryson_log_weights, pso_lqr_task
+    from .._tune.task import pso_lqr_task
     from ..ident._saved import ModelFileError, load_models
 
     try:
@@ -85,14 +85,13 @@ def tune_model(args, cfg, params, ps, t_start) -> int:
             chk = verify_on_drive(task, res.K, drive)
         except ValueError as e:
             raise UsageError(f"{args.model}: {e}") from None
-        K_b = drive.design.gain(bryson_log_weights(drive.design)).K
-        run_b = drive.simulate(K_b)
+        bryson = _bryson_on_drive(drive)
         rep = chk.report
         out.update({
             "stepper_cost": chk.cost if np.isfinite(chk.cost) else None,
             "stepper_ise": chk.ise if np.isfinite(chk.ise) else None,
             "safe": chk.safe, "violations": list(chk.violations),
-            "bryson_stepper_ise": float(drive.design.dt * jnp.sum(run_b.error**2)),
+            "bryson_stepper_ise": bryson["ise"],
             "peak_interaction_force_N": float(rep.peak_interaction_force),
             "max_motor_speed_rpm": float(rep.peak_speed) * 60 / (2 * np.pi),
             "peak_force_command_N": float(rep.peak_command),

@@ -26,7 +26,6 @@ lead screw in torque mode, current loop, back-emf, detent torque, the drive's fo
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
@@ -137,7 +136,7 @@ def bench_record(
     x, u = np.asarray(run.x), np.asarray(run.u)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u))):
         raise RuntimeError("the simulated bench experiment blew up (non-finite states)")
-    y = x[:, [0, 2]] + noise_std * np.asarray(jr.normal(k_n, (n, 2), dtype=jax.numpy.float64))
+    y = x[:, [0, 2]] + noise_std * np.asarray(jr.normal(k_n, (n, 2), ref.dtype))
     return IOData(
         u[:, None], y, dt, input_names=("F_m",), output_names=("x1", "x2"),
         input_units=("N",), output_units=("m", "m"),

@@ -105,7 +105,8 @@ class IdentifiedTask(eqx.Module):
     the benchmark task's.
 
     **Fields:** `A` `(n, n)`, `B_u` `(n, 1)` (the control column), `C` `(n_y, n)`, `u0`
-    (N), `y0` `(n_y,)` (the operating point), `M` `(n, n_y)` the filter gain, `dt` (s),
+    (N), `y0` `(n_y,)` (the operating point), `x_rest` `(n,)` the rest state (zero force,
+    sensors reading zero), `M` `(n, n_y)` the filter gain, `dt` (s),
     `reference` (m), `effort_weight`, `r_scale`, `force_limit` (N), `limits`
     (`SafetyLimits` exported with the controller), `sensors` (`(n_y, 4)` or `None`),
     static `track` (the tracked output), `n_samples`, `parametrisation`.
@@ -116,6 +117,7 @@ class IdentifiedTask(eqx.Module):
     C: Float[Array, "n_y n"]
     u0: Float[Array, ""]
     y0: Float[Array, " n_y"]
+    x_rest: Float[Array, " n"]
     M: Float[Array, "n n_y"]
     dt: Float[Array, ""]
     reference: Float[Array, ""]
@@ -183,11 +185,9 @@ class IdentifiedTask(eqx.Module):
         Cs = jnp.concatenate([self.C, self.y0[:, None]], axis=1)
         Ms = jnp.concatenate([self.M, jnp.zeros((1, self.n_y), dt)])
         Ci = jnp.concatenate([self.C[self.track], self.y0[self.track][None]])[None]
-        # the rest state: zero force, sensors reading zero (least squares); the regulator's
-        # origin, as the benchmark task's (the model's operating point is immaterial)
-        Mr = jnp.concatenate([self.C, self.A - jnp.eye(n, dtype=dt)])
-        rhs = jnp.concatenate([-self.y0, self.B_u[:, 0] * self.u0])
-        x_rest = jnp.linalg.lstsq(Mr, rhs)[0]
+        # the rest state is the regulator's origin, as the benchmark task's (the model's
+        # operating point is immaterial)
+        x_rest = self.x_rest
         Ks = jnp.concatenate([K[:, :n], -(K[:, :n] @ x_rest)[:, None], K[:, n:]], axis=1)
         return DiscreteController(
             dt=self.dt, Ad=Ad, Bd=Bd, C=Cs, M=Ms, K=Ks, k_r=jnp.zeros(1, dt), C_int=Ci,
@@ -372,8 +372,12 @@ def identified_task(
             "model detectable from its outputs?)"
         )
     dt = float(ss.dt)
+    u0, y0 = _f(ss.u0[iu]), _f(ss.y0)
+    # the rest state: zero force, sensors reading zero, in least squares
+    Mr = jnp.concatenate([C, A - jnp.eye(A.shape[0], dtype=A.dtype)])
+    x_rest = jnp.linalg.lstsq(Mr, jnp.concatenate([-y0, B_u[:, 0] * u0]))[0]
     return IdentifiedTask(
-        A=A, B_u=B_u, C=C, u0=_f(ss.u0[iu]), y0=_f(ss.y0), M=est.M, dt=_f(dt),
+        A=A, B_u=B_u, C=C, u0=u0, y0=y0, x_rest=x_rest, M=est.M, dt=_f(dt),
         reference=_f(reference), effort_weight=_f(effort_weight), r_scale=_f(r_scale),
         force_limit=_f(force_limit),
         limits=(SafetyLimits() if limits is None else limits).resolve(
@@ -405,7 +409,7 @@ def tune_on_model(task: IdentifiedTask, *, key, options: PSOOptions | None = Non
     """The PSO over the weights of `task` (the identified model), as `pso` (its `options`
     or their keywords; `vectorized` is set). Returns a `ModelTuning`."""
     t0 = time.perf_counter()
-    opts = (PSOOptions() if options is None else options)
+    opts = PSOOptions() if options is None else options
     res = pso(task.fitness_batch, *task.bounds, key=key, options=opts,
               **dict(option_keywords, vectorized=True))  # fmt: skip
     p = res.best_position
@@ -416,7 +420,7 @@ def tune_on_model(task: IdentifiedTask, *, key, options: PSOOptions | None = Non
         position=p, K=lq.K, Q=Q, R=R, cost=cost,
         controller=task.controller(lq.K) if np.isfinite(cost) else None,
         evaluations=int(res.n_evaluations), run_s=time.perf_counter() - t0,
-        history=getattr(res, "history", None),
+        history=res.history,
     )  # fmt: skip
 
 

@@ -33,13 +33,12 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import optimistix as optx
-from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import require_ints
 from ._data import IOData, float_array
 from ._early_stopping import TrainingResult
-from ._lm import trainlm
+from ._lm import check_blocks, check_init_window, train_output_error
 from ._statespace import horizon_label, initial_label, initial_state
 from ._subspace import n4sid
 
@@ -206,22 +205,10 @@ def neural_ss(
     **Raises** `ValueError` naming the argument: not `IOData`, different signals or
     `dt`, a bad integer, a validation block no longer than `init_samples`.
     """
-    for name, d in (("train", train), ("validation", validation)):
-        if not isinstance(d, IOData):
-            raise ValueError(f"`{name}` must be one IOData; got {type(d).__name__}")
-    if (train.n_u, train.n_y) != (validation.n_u, validation.n_y):
-        raise ValueError(
-            f"`train` and `validation` must have the same inputs and outputs; got "
-            f"{train.n_u}x{train.n_y} and {validation.n_u}x{validation.n_y}"
-        )
-    if not np.isclose(train.dt, validation.dt):
-        raise ValueError(f"`train` and `validation` must have the same dt; got {train.dt} "
-                         f"and {validation.dt}")  # fmt: skip
+    check_blocks(train, validation)
     require_ints(("n_x", n_x, 1), ("hidden", hidden, 1), ("epochs", epochs, 1),
                  ("max_fail", max_fail, 1), ("init_samples", init_samples, 1))  # fmt: skip
-    if init_samples >= validation.n_samples:
-        raise ValueError(f"`init_samples` must be < the validation length "
-                         f"{validation.n_samples}; got {init_samples}")  # fmt: skip
+    check_init_window(init_samples, validation)
     u, y = np.asarray(train.u), np.asarray(train.y)
     um, us = u.mean(0), np.where(u.std(0) > 0, u.std(0), 1.0)
     ym, ys = y.mean(0), np.where(y.std(0) > 0, y.std(0), 1.0)
@@ -247,30 +234,20 @@ def neural_ss(
 
 @eqx.filter_jit
 def _train(model, x0, u, y, uv, yv, n_init: int, epochs: int, max_fail, mu0, min_grad):
-    theta0, unravel = ravel_pytree((model.params, x0))
     yt = (y - model.y_mean) / model.y_std
     yvt = (yv - model.y_mean) / model.y_std
 
-    def split_theta(theta):
-        p, x = unravel(theta)
-        return eqx.tree_at(lambda m: m.params, model, p), x
-
-    def resid(theta):
-        m, x = split_theta(theta)
+    def resid(m, x):
         return (m._states(u, x) @ m.params.C.T - yt).reshape(-1)
 
-    def val_rmse(theta):
-        m, _ = split_theta(theta)
+    def val_rmse(m):
         xv = _estimate_x0(m, uv[:n_init], yv[:n_init])
         yh = m._states(uv, xv)[n_init:] @ m.params.C.T
         r = jnp.sqrt(jnp.mean((yh - yvt[n_init:]) ** 2))
         return jnp.where(jnp.isfinite(r), r, jnp.inf)
 
     n_res = yt.size
-    _, es = trainlm(
-        resid, theta0, val=val_rmse, epochs=epochs, max_fail=max_fail, mu0=mu0,
-        min_grad=min_grad, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res),
-        best_val0=val_rmse(theta0),
+    return train_output_error(
+        model, x0, resid, val_rmse, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res),
+        epochs=epochs, max_fail=max_fail, mu0=mu0, min_grad=min_grad,
     )  # fmt: skip
-    best, xb = split_theta(es.best)
-    return best, xb, es

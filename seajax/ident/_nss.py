@@ -51,13 +51,12 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 import optimistix as optx
-from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._checks import require_ints
 from ._data import IOData, float_array
 from ._early_stopping import TrainingResult
-from ._lm import trainlm
+from ._lm import check_blocks, check_init_window, train_output_error
 from ._statespace import horizon_label, initial_label, initial_state
 
 __all__ = ["CascadeParams", "NSSModel", "NSSFit", "nss"]
@@ -309,24 +308,12 @@ def nss(
 
     **Returns:** an `NSSFit`.
     """
-    for name, d in (("train", train), ("validation", validation)):
-        if not isinstance(d, IOData):
-            raise ValueError(f"`{name}` must be one IOData; got {type(d).__name__}")
-        if d.n_u != 1 or d.n_y != 1:
-            raise ValueError(f"`{name}` must be SISO (n_u=1, n_y=1); got {d.n_u}, {d.n_y}")
-    if not np.isclose(train.dt, validation.dt):
-        raise ValueError(
-            f"`train` and `validation` must have the same dt; got {train.dt} and {validation.dt}"
-        )
+    check_blocks(train, validation, siso=True)
     require_ints(
         ("hidden", hidden, 0), ("substeps", substeps, 1), ("epochs", epochs, 1),
         ("max_fail", max_fail, 1), ("init_samples", init_samples, 1),
     )  # fmt: skip
-    if init_samples >= validation.n_samples:
-        raise ValueError(
-            f"`init_samples` must be < the validation length {validation.n_samples}; "
-            f"got {init_samples}"
-        )
+    check_init_window(init_samples, validation)
     if init not in ("unit", "steady-state"):
         raise ValueError(f"`init` must be 'unit' or 'steady-state'; got {init!r}")
     if activation not in _ACTIVATIONS:
@@ -371,29 +358,19 @@ def nss(
 
 @eqx.filter_jit
 def _train_lm(model, x0, u, y, uv, yv, n_init: int, epochs: int, max_fail, mu0, min_grad):
-    theta0, unravel = ravel_pytree((model.params, x0))
     s = model.level_std
 
-    def split_theta(theta):
-        p, x = unravel(theta)
-        return eqx.tree_at(lambda m: m.params, model, p), x
-
-    def resid(theta):
-        m, x = split_theta(theta)
+    def resid(m, x):
         return (_states(m, u, x)[:, 1] - y[:, 0]) / s
 
-    def val_rmse(theta):
-        m, _ = split_theta(theta)
+    def val_rmse(m):
         xv = _estimate_x0(m, uv[:n_init], yv[:n_init])
         yh = _states(m, uv, xv)[n_init:, 1]
         r = jnp.sqrt(jnp.mean((yh - yv[n_init:, 0]) ** 2))
         return jnp.where(jnp.isfinite(r), r, jnp.inf)
 
     n_res = y.shape[0]
-    _, es = trainlm(
-        resid, theta0, val=val_rmse, epochs=epochs, max_fail=max_fail, mu0=mu0,
-        min_grad=min_grad, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res) * s,
-        best_val0=val_rmse(theta0),
+    return train_output_error(
+        model, x0, resid, val_rmse, n_res=n_res, train_metric=lambda c: jnp.sqrt(c / n_res) * s,
+        epochs=epochs, max_fail=max_fail, mu0=mu0, min_grad=min_grad,
     )  # fmt: skip
-    best, xb = split_theta(es.best)
-    return best, xb, es

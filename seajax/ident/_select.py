@@ -35,7 +35,7 @@ from ._compare import compare
 from ._data import IOData
 from ._neural_ss import neural_ss
 from ._nn import nn
-from ._nss import nss
+from ._nss import NSSModel, nss
 from ._subspace import n4sid
 
 __all__ = ["mean_nrmse", "free_run_error", "select_n4sid", "select_narx", "select_nss",
@@ -146,7 +146,7 @@ def select_nss(train: IOData, validation: IOData, *, key, structure: str = "gene
 
 def nss_orders(m) -> dict:
     """What `identify` reports of a neural state-space model: structure, states, units."""
-    if hasattr(m, "level_mean"):  # the two-tank cascade
+    if isinstance(m, NSSModel):  # the two-tank cascade
         return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1])}
     return {"structure": "general", "n_x": int(m.n_x), "hidden": int(m.params.b1.shape[0])}
 

@@ -9,12 +9,14 @@ chose one (`seajax/_cache.py`; `SEAJAX_CACHE_DIR` moves it, `SEAJAX_CACHE_DIR=of
 it off).
 """
 
+from ._xla import ensure_fast_compile_flags as _ensure_fast_compile_flags
 from ._xla import ensure_safe_xla_flags as _ensure_safe_xla_flags
 from ._xla import release_compiled_code as release_compiled_code
 from ._cache import compilation_cache_dir as compilation_cache_dir
 from ._cache import configure_compilation_cache as configure_compilation_cache
 
 _ensure_safe_xla_flags()
+_ensure_fast_compile_flags()
 configure_compilation_cache()  # JAX's persistent cache in a per-user folder (`_cache.py`)
 
 # --- plant ---

@@ -121,3 +121,60 @@ def test_release_compiled_code_frees_the_mappings_of_compiled_programs():
     held, freed, same = out.stdout.split()
     assert int(held) - int(freed) > 1000, (held, freed)  # the programs' mappings went
     assert same == "True"
+
+
+def test_fast_compile_flag_only_where_wanted_and_known():
+    from seajax._xla import FAST_COMPILE_FLAG, fast_compile_wanted
+
+    name = FAST_COMPILE_FLAG.split("=")[0]
+    assert fast_compile_wanted({}, "0.10.2")
+    assert not fast_compile_wanted({"XLA_FLAGS": f"{name}=true"}, "0.10.2")  # user's choice
+    assert not fast_compile_wanted({"SEAJAX_XLA_FUSION_EMITTERS": "1"}, "0.10.2")
+    assert fast_compile_wanted({"SEAJAX_XLA_FUSION_EMITTERS": "0"}, "0.10.2")
+    # XLA aborts on a flag it does not know: none for a jaxlib it was not measured on
+    assert not fast_compile_wanted({}, "0.11.0")
+    assert not fast_compile_wanted({}, "0.4.30")
+
+
+AGREE_SCRIPT = r"""
+import os, sys
+import seajax
+import equinox as eqx, jax, jax.numpy as jnp, jax.random as jr, numpy as np
+jax.config.update("jax_enable_x64", True)
+print(seajax._xla.FAST_COMPILE_FLAG in os.environ["XLA_FLAGS"])
+task = seajax.pso_lqr_task(); lo, hi = task.bounds
+P = jr.uniform(jr.PRNGKey(3), (32, lo.shape[0]), minval=lo, maxval=hi)
+f = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(task, P)
+A = jnp.array([[0.0, 1.0], [-1.0, -0.1]]); B = jnp.array([[0.0], [1.0]])
+K = seajax.lqr(A, B, jnp.eye(2), jnp.eye(1)).K
+np.save(sys.argv[1], np.concatenate([np.asarray(f), np.asarray(K).ravel()]))
+"""
+
+
+@pytest.mark.slow
+def test_fast_compile_flag_and_xla_default_agree(tmp_path):
+    """The older fusion emitters (seajax's default on jaxlib 0.10) and XLA's default give
+    the same PSO fitness and LQR gain to rounding."""
+    import numpy as np
+
+    from seajax._xla import fast_compile_wanted
+
+    if not fast_compile_wanted({}):
+        pytest.skip("this jaxlib gets XLA's default emitters either way")
+    ours = ("XLA_FLAGS", "SEAJAX_XLA_FUSION_EMITTERS")
+    base = {k: v for k, v in os.environ.items() if k not in ours}
+    base["SEAJAX_CACHE_DIR"] = "off"
+    base.pop("JAX_COMPILATION_CACHE_DIR", None)
+    outs = {}
+    for name, extra in (("fast", {}), ("default", {"SEAJAX_XLA_FUSION_EMITTERS": "1"})):
+        path = tmp_path / f"{name}.npy"
+        out = subprocess.run([sys.executable, "-c", AGREE_SCRIPT, str(path)],
+                             env={**base, **extra}, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.split()[0] == str(name == "fast")
+        outs[name] = np.load(path)
+    fast, default = outs["fast"], outs["default"]
+    assert np.array_equal(np.isfinite(fast), np.isfinite(default))
+    finite = np.isfinite(fast)
+    assert finite.sum() > 10
+    np.testing.assert_allclose(fast[finite], default[finite], rtol=1e-9, atol=0)

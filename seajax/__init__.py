@@ -140,14 +140,6 @@ from ._tune.constraints import decode_feasibility as decode_feasibility
 from ._tune.safe import DriveTuning as DriveTuning
 from ._tune.safe import SafetyWarning as SafetyWarning
 from ._tune.safe import safe_default as safe_default
-from ._tune.bench import bench_record as bench_record
-from ._tune.bench import DitheredController as DitheredController
-from ._tune.identified import IdentifiedTask as IdentifiedTask
-from ._tune.identified import ModelTuning as ModelTuning
-from ._tune.identified import DriveCheck as DriveCheck
-from ._tune.identified import identified_task as identified_task
-from ._tune.identified import tune_on_model as tune_on_model
-from ._tune.identified import verify_on_drive as verify_on_drive
 from ._tune.safe import tune_on_drive as tune_on_drive
 from ._tune.robust import RobustResult as RobustResult
 from ._tune.robust import tune_robust as tune_robust
@@ -158,7 +150,21 @@ from ._tune.table7 import table7 as table7
 
 # --- identification: `seajax.ident` is a subpackage, imported on first use
 # (`seajax.ident` or `import seajax.ident`): it pulls in SciPy and optimistix, which
-# tuning does not need, and `import seajax` stays about 0.3 s lighter.
+# tuning does not need, and `import seajax` stays about 0.5 s lighter. The names of the
+# top level that build on it (the bench record, tuning on an identified model, the
+# design pipeline) are imported on first use too (`__getattr__` below).
+_ON_FIRST_USE = {
+    "bench_record": "._tune.bench",
+    "DitheredController": "._tune.bench",
+    "IdentifiedTask": "._tune.identified",
+    "ModelTuning": "._tune.identified",
+    "DriveCheck": "._tune.identified",
+    "identified_task": "._tune.identified",
+    "tune_on_model": "._tune.identified",
+    "verify_on_drive": "._tune.identified",
+    "design_pipeline": "._tune.pipeline",
+    "PipelineResult": "._tune.pipeline",
+}
 
 # --- errors and warnings (docs/errors.md) ---
 from ._io import OutputPathError as OutputPathError
@@ -207,10 +213,12 @@ def __getattr__(name):
 
     if name == "ident":
         return importlib.import_module(".ident", __name__)
-    if name in ("design_pipeline", "PipelineResult"):  # it identifies: imports seajax.ident
-        return getattr(importlib.import_module("._tune.pipeline", __name__), name)
+    if name in _ON_FIRST_USE:  # they build on seajax.ident (comment above)
+        value = getattr(importlib.import_module(_ON_FIRST_USE[name], __name__), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'seajax' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | {"ident", "design_pipeline", "PipelineResult"})
+    return sorted(set(globals()) | {"ident"} | set(_ON_FIRST_USE))

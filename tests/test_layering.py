@@ -112,3 +112,27 @@ def test_arrows_point_one_way(rule):
             if allowed is not None and not any(_within(module, a) for a in allowed):
                 bad.append(f"{_where(path, line)} imports {module} (allowed: {allowed})")
     assert not bad, f"{package} must not import:\n" + "\n".join(bad)
+
+
+def test_import_seajax_leaves_identification_and_ode_solving_for_first_use():
+    """`import seajax` is the start of every command: identification (SciPy, optimistix)
+    and diffrax load when first used, including through the top-level names built on
+    them (`seajax.bench_record`, `seajax.tune_on_model`, ...)."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, seajax\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+        "('scipy', 'optimistix', 'diffrax') or m.startswith('seajax.ident')))\n"
+        "seajax.bench_record, seajax.tune_on_model\n"
+        "print('seajax.ident' in sys.modules)\n"
+    )
+    env = {**os.environ, "SEAJAX_CACHE_DIR": "off"}
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    first, second = out.stdout.splitlines()[:2]
+    assert first == "[]", first
+    assert second == "True"

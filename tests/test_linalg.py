@@ -84,8 +84,13 @@ def test_tricks_and_plain_jnp_agree_kernel_by_kernel():
     for n in (5, 10):  # even and odd pivot blocks
         S = np.moveaxis(_quasi_definite(rng, n, P), 0, -1)
         (i1, l1), (i2, l2) = _both_ways(sweep_inverse, S)
-        np.testing.assert_array_equal(i1, i2)  # the same arithmetic, written two ways
-        np.testing.assert_array_equal(l1, l2)
+        # the same arithmetic, written two ways: equal but for XLA's choice of where to
+        # fuse a multiply-add (bit for bit with its MLIR emitters, 1 ulp apart in a few
+        # entries with the older ones that seajax selects on jaxlib 0.10, `seajax/_xla.py`):
+        # within a few units in the last place of the largest entry
+        eps = np.finfo(np.float64).eps
+        np.testing.assert_allclose(i1, i2, rtol=0, atol=4 * eps * np.abs(i2).max())
+        np.testing.assert_allclose(l1, l2, rtol=0, atol=4 * eps * np.abs(l2).max())
     M = rng.normal(size=(20, 7, 7))
     (x1, d1), (x2, d2) = _both_ways(lu_inverse, M)
     np.testing.assert_array_equal(x1, x2)

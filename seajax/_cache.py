@@ -13,8 +13,16 @@ unless the program has chosen a cache of its own (`JAX_COMPILATION_CACHE_DIR`, o
 `jax_compilation_cache_dir` set before seajax is imported), which is left alone. The
 command line's `--no-cache` and `--cache-dir DIR` do the same per command. A folder that
 cannot be created or written turns the cache off (with no error: it is an
-optimisation). JAX decides what is cached: programs that compile in under a second and
-programs that call back to Python (run-time checks of traced values) are not.
+optimisation).
+
+In a folder of seajax's (the default, or one given to `configure_compilation_cache`),
+every program is cached, however fast it compiled: JAX's own rule caches only programs
+that took a second or more, and a repeated `seajax tune --preset paper` then still
+compiled some twenty small programs, 0.5 s of its 3.5 s (measured: 3.5 s -> 3.0 s,
+2-core Xeon). `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` in the environment is left
+alone. The folder is not size-capped (JAX's cap needs the `filelock` package); it can be
+deleted at any time. Programs that call back to Python (run-time checks of
+traced values) are never cached.
 """
 
 from __future__ import annotations
@@ -23,6 +31,8 @@ import os
 from pathlib import Path
 
 __all__ = ["default_cache_dir", "configure_compilation_cache", "compilation_cache_dir"]
+
+MIN_COMPILE_TIME_S = 0.0  # cache every program (module doc)
 
 _OFF = {"", "0", "off", "none", "false", "no"}
 
@@ -71,4 +81,6 @@ def configure_compilation_cache(path: str | os.PathLike | None | bool = True) ->
         jax.config.update("jax_compilation_cache_dir", None)
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_TIME_S)
     return str(path)

@@ -36,6 +36,7 @@ def test_configure_and_an_unwritable_folder(tmp_path):
     import jax
 
     before = jax.config.jax_compilation_cache_dir
+    before_min = jax.config.jax_persistent_cache_min_compile_time_secs
     try:
         assert seajax.configure_compilation_cache(tmp_path / "c") == str(tmp_path / "c")
         assert seajax.compilation_cache_dir() == str(tmp_path / "c")
@@ -46,6 +47,33 @@ def test_configure_and_an_unwritable_folder(tmp_path):
         assert seajax.compilation_cache_dir() is None
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before_min)
+
+
+SMALL_PROGRAM = """
+import seajax, jax, jax.numpy as jnp
+print(jax.config.jax_persistent_cache_min_compile_time_secs)
+jax.jit(lambda x: jnp.sin(x) * 2.0)(jnp.ones(3)).block_until_ready()  # compiles in ms
+"""
+
+
+@pytest.mark.slow
+def test_seajax_folder_keeps_every_program_and_a_user_setting_wins(tmp_path):
+    base = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    runs = {"seajax": {}, "user": {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "5"}}
+    for name, extra in runs.items():
+        folder = tmp_path / name
+        env = dict(base, SEAJAX_CACHE_DIR=str(folder), **extra)
+        out = subprocess.run([sys.executable, "-c", SMALL_PROGRAM], capture_output=True,
+                             text=True, env=env, check=True, timeout=120)  # fmt: skip
+        min_s = out.stdout.split()[0]
+        entries = [p for p in folder.iterdir() if not p.name.endswith("-atime")]
+        if name == "seajax":
+            assert float(min_s) == 0.0
+            assert entries, "a program that compiled in milliseconds was not cached"
+        else:
+            assert float(min_s) == 5.0
+            assert not entries
 
 
 @pytest.mark.parametrize("flag", ["--no-cache", "--cache-dir"])

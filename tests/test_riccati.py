@@ -403,3 +403,31 @@ def test_stable_flag_agrees_with_eigenvalues_of_returned_gain():
                     assert truth, (discrete, max_iter, steps)
                 if max_iter == 60:
                     assert bool(sol.stable) == truth
+
+
+def test_polished_stable_under_vmap_is_the_per_design_rule():
+    # `stable` after polishing: the certificate where it holds, else Lyapunov's test. Under
+    # vmap the test runs only when some design of the batch lacks the certificate.
+    from seajax._control.riccati._solution import polished_stable
+
+    stable_c = np.array([[-1.0, 2.0], [0.0, -3.0]])
+    unstable_c = np.array([[0.5, 1.0], [0.0, -1.0]])
+    stable_d, unstable_d = 0.5 * np.eye(2), np.diag([1.5, 0.2])
+    for discrete, good, bad in ((False, stable_c, unstable_c), (True, stable_d, unstable_d)):
+        Ac = jnp.asarray(np.stack([good, bad, good, bad]))
+        cheap = jnp.asarray([False, False, True, True])
+
+        def rule(c, a, discrete=discrete):
+            return polished_stable(c, a, discrete, "auto")
+
+        one_by_one = [bool(rule(c, a)) for c, a in zip(cheap, Ac)]
+        assert one_by_one == [True, False, True, True]  # the certificate is trusted
+        assert jax.vmap(rule)(cheap, Ac).tolist() == one_by_one
+        assert jax.jit(jax.vmap(rule))(cheap, Ac).tolist() == one_by_one
+        # every design certified: nothing to test, all stable
+        assert jax.vmap(rule)(jnp.ones(4, bool), Ac).tolist() == [True] * 4
+        # an unbatched certificate, a batched loop; and vmap of vmap
+        assert jax.vmap(rule, in_axes=(None, 0))(jnp.asarray(False), Ac).tolist() == [
+            True, False, True, False]
+        nested = jax.vmap(jax.vmap(rule))(cheap.reshape(2, 2), Ac.reshape(2, 2, 2, 2))
+        assert nested.ravel().tolist() == one_by_one

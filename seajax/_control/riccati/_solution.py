@@ -142,14 +142,38 @@ def all_finite(*arrays) -> Array:
 
 def polished_stable(cheap: Array, Ac: Array, discrete: bool, linsolve: str) -> Array:
     """`stable` of the returned closed loop `Ac` after polishing: the solver's own
-    certificate `cheap` (evaluated for the returned `X`), else Lyapunov's test of `Ac`
-    (a `lax.cond`: skipped where `cheap` holds, unless batched by `vmap`)."""
-    return jax.lax.cond(
-        cheap,
-        lambda a: jnp.asarray(True),
-        lambda a: is_stable(a, discrete=discrete, linsolve=linsolve) & jnp.all(jnp.isfinite(a)),
-        Ac,
-    )
+    certificate `cheap` (evaluated for the returned `X`), else Lyapunov's test of `Ac`.
+
+    The test is skipped where `cheap` holds (a `lax.cond`); under `vmap`, where a batched
+    predicate would turn the conditional into a select that runs the test for every
+    design, it is skipped when `cheap` holds for the whole batch (`_polished_stable`'s
+    batching rule), and otherwise run for the batch at once.
+    """
+    return _polished_stable(discrete, linsolve)(cheap, jax.lax.stop_gradient(Ac))
+
+
+@functools.cache
+def _polished_stable(discrete: bool, linsolve: str):
+    def lyapunov(a):
+        return is_stable(a, discrete=discrete, linsolve=linsolve) & jnp.all(jnp.isfinite(a))
+
+    @jax.custom_batching.custom_vmap
+    def one(cheap, Ac):
+        return jax.lax.cond(cheap, lambda a: jnp.asarray(True), lyapunov, Ac)
+
+    @one.def_vmap
+    def batch(axis_size, in_batched, cheap, Ac):
+        cheap = cheap if in_batched[0] else jnp.broadcast_to(cheap, (axis_size,))
+        Ac = Ac if in_batched[1] else jnp.broadcast_to(Ac, (axis_size,) + Ac.shape)
+        out = jax.lax.cond(
+            jnp.all(cheap),
+            lambda c, a: c,
+            lambda c, a: c | jax.vmap(lyapunov)(a),
+            cheap, Ac,
+        )  # fmt: skip
+        return out, True
+
+    return one
 
 
 class Equation(NamedTuple):

@@ -16,10 +16,11 @@ Run: `python -m pytest benchmarks/bench_pso.py --benchmark-enable -q` (a few min
 - 10,000-particle throughput of the fitness (chunked `evaluate_points`), on one XLA CPU
   device in this process and, in a subprocess, split over two host devices
   (`--xla_force_host_platform_device_count=2`, `jax.shard_map`).
-- cold start: a fresh interpreter importing seajax, compiling and running the 10 x 1000
-  task, against the peer's import + extrapolated run.
+- cold start: the whole process `seajax tune --preset paper` (interpreter start, import,
+  compilation, the 10 x 1000 task), against the peer's import + extrapolated run.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -167,35 +168,26 @@ def test_bench_fitness_throughput_10k(benchmark, task, peers):
     assert bool(jnp.all(jnp.isfinite(out)))
 
 
-COLD = """
-import time; t0 = time.perf_counter()
-import seajax, jax
-jax.config.update("jax_enable_x64", True)
-import jax.random as jr
-task = seajax.pso_lqr_task(); lo, hi = task.bounds
-r = seajax.pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(0), n_particles=10, n_iters=1000,
-               vectorized=True)
-r.best_fitness.block_until_ready()
-print("COLD", time.perf_counter() - t0, float(r.best_fitness))
-"""
 
 
 def test_bench_cold_start(benchmark, peers, tmp_path):
-    """Whole process, empty compilation cache (a fresh machine), then the same command
-    again with the cache seajax filled (a repeated run)."""
+    """Whole process `seajax tune --preset paper`, empty compilation cache (a fresh
+    machine), then the same command again with the cache seajax filled (a repeated run)."""
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["SEAJAX_CACHE_DIR"] = str(tmp_path / "cache")  # empty at the first run
 
     def cold():
+        out_json = tmp_path / "tune.json"
+        t0 = time.perf_counter()
         out = subprocess.run(
-            [sys.executable, "-c", COLD],
-            capture_output=True,
-            text=True,
-            timeout=600,
-            env=env,
-        )
-        line = [ln for ln in out.stdout.splitlines() if ln.startswith("COLD")][0]
-        return float(line.split()[1])
+            [sys.executable, "-m", "seajax.cli", "tune", "--preset", "paper", "--json",
+             str(out_json)],
+            capture_output=True, text=True, timeout=600, env=env,
+        )  # fmt: skip
+        elapsed = time.perf_counter() - t0
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert json.loads(out_json.read_text())["best_fitness"] <= 8.5469e-05
+        return elapsed
 
     t = benchmark.pedantic(cold, rounds=1, iterations=1)
     t_repeat = cold()

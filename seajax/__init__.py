@@ -1,7 +1,8 @@
 """seajax: differentiable simulation, identification and LQR tuning of series elastic actuators.
 
 Importing seajax first sets the XLA flag that keeps batched LAPACK calls from deadlocking
-on small CPUs with jaxlib 0.10 (see `seajax/_xla.py`). seajax does not switch JAX to
+on small CPUs with jaxlib 0.10 (see `seajax/_xla.py`), and, with `SEAJAX_FAST_COMPILE=1`,
+the one that makes XLA compile faster. seajax does not switch JAX to
 float64 by itself: entry points (the CLI, notebooks, tests) call
 `jax.config.update("jax_enable_x64", True)`; all numbers in the docs are float64.
 It turns JAX's persistent compilation cache on in a per-user folder unless the program

@@ -12,19 +12,23 @@ XLA reads `XLA_FLAGS` once, when the backend starts (on the first computation, n
 JAX, so `import seajax` first is enough. If the backend already started without the
 flag, a `RuntimeWarning` says so; set the flag in the environment yourself in that case.
 
-A setting for speed, not safety: XLA's CPU backend compiles each fused kernel through its
-newer MLIR fusion emitters by default. Its older emitters,
+A setting for compile speed, off by default: XLA's CPU backend compiles each fused kernel
+through its newer MLIR fusion emitters. Its older emitters,
 `--xla_cpu_use_fusion_emitters=false`, compile seajax's programs about a third faster
 (measured with jaxlib 0.10.2 on 2 cores: the paper's PSO task 6.1 s -> 3.7 s of backend
-compilation, one 2x2 `lqr` 1.11 s -> 0.73 s; DESIGN.md, "Compilation") and run them as
-fast; results agree to rounding (about 1e-11 relative on the PSO fitness, tested).
-`import seajax` adds that flag too, unless
+compilation, one 2x2 `lqr` 1.11 s -> 0.73 s) and run most of them as fast, but not all:
+the stepper drive's lock-step fitness ran 2.2x slower (DESIGN.md, "Compilation").
+Results agree to rounding (about 1e-11 relative on the PSO fitness, tested).
+`SEAJAX_FAST_COMPILE=1` asks for them; `import seajax` then adds the flag, unless
 
 - `XLA_FLAGS` already names it (the user decided), or
-- `SEAJAX_XLA_FUSION_EMITTERS=1` asks for XLA's default, or
 - the installed jaxlib is not one it was measured on (`FAST_COMPILE_JAXLIB`): XLA aborts
   the process on a flag it does not know, so a flag that a later jaxlib may drop is only
   passed to the versions known to have it.
+
+The command line asks for them for its compile-bound commands on the linear model
+(`seajax tune` without `--plant stepper` or `--model`, `seajax sweep`), and the test
+suite for itself (`tests/conftest.py`); `SEAJAX_FAST_COMPILE=0` keeps XLA's default there.
 
 A second hazard, of long processes: every program XLA's CPU backend compiles keeps its
 machine code in memory mappings of its own (a few hundred for a program with a dozen
@@ -95,10 +99,10 @@ def _jaxlib_version() -> str | None:
 def fast_compile_wanted(environ=None, jaxlib_version: str | None = None) -> bool:
     """Whether `ensure_fast_compile_flags` would add `FAST_COMPILE_FLAG` (module doc)."""
     environ = os.environ if environ is None else environ
+    if environ.get("SEAJAX_FAST_COMPILE", "").strip().lower() not in _ON:
+        return False
     if FAST_COMPILE_FLAG.split("=")[0] in environ.get("XLA_FLAGS", ""):
         return False  # the user decided, either way
-    if environ.get("SEAJAX_XLA_FUSION_EMITTERS", "").strip().lower() in _ON:
-        return False
     version = _jaxlib_version() if jaxlib_version is None else jaxlib_version
     return version is not None and version.startswith(FAST_COMPILE_JAXLIB)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 from ._cli import identify as _cmd_identify
@@ -26,6 +27,7 @@ from ._cli import sweep as _cmd_sweep
 from ._cli import tune as _cmd_tune
 from ._cli.common import SimulationError, UsageError, load_cfg, setup_jax
 from ._io import OutputPathError, atomic_write_text, check_output_dir, check_output_file
+from ._xla import ensure_fast_compile_flags
 
 __all__ = ["main", "build_parser", "UsageError", "SimulationError"]
 
@@ -153,9 +155,20 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _compile_bound(args) -> bool:
+    """The commands whose time is mostly XLA compiling programs that run as fast with its
+    older CPU emitters: tuning and sweeps on the linear model (`seajax/_xla.py`)."""
+    if args.command == "sweep":
+        return True
+    return args.command == "tune" and args.plant == "linear" and args.model is None
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    if _compile_bound(args):  # before JAX's backend starts (seajax/_xla.py)
+        os.environ.setdefault("SEAJAX_FAST_COMPILE", "1")
+        ensure_fast_compile_flags()
     setup_jax()
     if args.no_cache or args.cache_dir:
         from ._cache import configure_compilation_cache

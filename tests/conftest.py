@@ -24,6 +24,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
     os.environ["SEAJAX_TEST_JAX_CACHE"] = _cache  # ours, not a user's (workers read it)
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
+# The test suite is compile-bound (most of its time is XLA compiling): XLA's older CPU
+# fusion emitters compile about a third faster and agree with the default to rounding
+# (`seajax/_xla.py`, tested both ways in test_xla_hazard.py). SEAJAX_FAST_COMPILE=0 runs
+# the suite with XLA's default. Subprocesses (notebooks, commands) inherit the choice.
+os.environ.setdefault("SEAJAX_FAST_COMPILE", "1")
+
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()

@@ -127,13 +127,25 @@ def test_fast_compile_flag_only_where_wanted_and_known():
     from seajax._xla import FAST_COMPILE_FLAG, fast_compile_wanted
 
     name = FAST_COMPILE_FLAG.split("=")[0]
-    assert fast_compile_wanted({}, "0.10.2")
-    assert not fast_compile_wanted({"XLA_FLAGS": f"{name}=true"}, "0.10.2")  # user's choice
-    assert not fast_compile_wanted({"SEAJAX_XLA_FUSION_EMITTERS": "1"}, "0.10.2")
-    assert fast_compile_wanted({"SEAJAX_XLA_FUSION_EMITTERS": "0"}, "0.10.2")
+    on = {"SEAJAX_FAST_COMPILE": "1"}
+    assert not fast_compile_wanted({}, "0.10.2")  # off by default
+    assert not fast_compile_wanted({"SEAJAX_FAST_COMPILE": "0"}, "0.10.2")
+    assert fast_compile_wanted(on, "0.10.2")
+    assert not fast_compile_wanted({**on, "XLA_FLAGS": f"{name}=true"}, "0.10.2")  # user's
     # XLA aborts on a flag it does not know: none for a jaxlib it was not measured on
-    assert not fast_compile_wanted({}, "0.11.0")
-    assert not fast_compile_wanted({}, "0.4.30")
+    assert not fast_compile_wanted(on, "0.11.0")
+    assert not fast_compile_wanted(on, "0.4.30")
+
+
+def test_the_command_line_compiles_fast_for_its_compile_bound_commands():
+    from seajax.cli import _compile_bound, build_parser
+
+    parse = build_parser().parse_args
+    assert _compile_bound(parse(["tune", "--preset", "paper"]))
+    assert _compile_bound(parse(["sweep", "--preset", "paper", "--swarms", "2"]))
+    assert not _compile_bound(parse(["tune", "--preset", "paper", "--plant", "stepper"]))
+    assert not _compile_bound(parse(["tune", "--model", "m.npz"]))
+    assert not _compile_bound(parse(["reproduce", "--quick"]))
 
 
 AGREE_SCRIPT = r"""
@@ -153,20 +165,20 @@ np.save(sys.argv[1], np.concatenate([np.asarray(f), np.asarray(K).ravel()]))
 
 @pytest.mark.slow
 def test_fast_compile_flag_and_xla_default_agree(tmp_path):
-    """The older fusion emitters (seajax's default on jaxlib 0.10) and XLA's default give
-    the same PSO fitness and LQR gain to rounding."""
+    """The older fusion emitters (`SEAJAX_FAST_COMPILE=1`) and XLA's default give the same
+    PSO fitness and LQR gain to rounding."""
     import numpy as np
 
     from seajax._xla import fast_compile_wanted
 
-    if not fast_compile_wanted({}):
+    if not fast_compile_wanted({"SEAJAX_FAST_COMPILE": "1"}):
         pytest.skip("this jaxlib gets XLA's default emitters either way")
-    ours = ("XLA_FLAGS", "SEAJAX_XLA_FUSION_EMITTERS")
+    ours = ("XLA_FLAGS", "SEAJAX_FAST_COMPILE")
     base = {k: v for k, v in os.environ.items() if k not in ours}
     base["SEAJAX_CACHE_DIR"] = "off"
     base.pop("JAX_COMPILATION_CACHE_DIR", None)
     outs = {}
-    for name, extra in (("fast", {}), ("default", {"SEAJAX_XLA_FUSION_EMITTERS": "1"})):
+    for name, extra in (("fast", {"SEAJAX_FAST_COMPILE": "1"}), ("default", {})):
         path = tmp_path / f"{name}.npy"
         out = subprocess.run([sys.executable, "-c", AGREE_SCRIPT, str(path)],
                              env={**base, **extra}, capture_output=True, text=True, timeout=300)

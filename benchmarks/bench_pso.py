@@ -168,8 +168,6 @@ def test_bench_fitness_throughput_10k(benchmark, task, peers):
     assert bool(jnp.all(jnp.isfinite(out)))
 
 
-
-
 def test_bench_cold_start(benchmark, peers, tmp_path):
     """Whole process `seajax tune --preset paper`, empty compilation cache (a fresh
     machine), then the same command again with the cache seajax filled (a repeated run)."""

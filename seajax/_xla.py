@@ -21,6 +21,8 @@ the stepper drive's lock-step fitness ran 2.2x slower (DESIGN.md, "Compilation")
 Results agree to rounding (about 1e-11 relative on the PSO fitness, tested).
 `SEAJAX_FAST_COMPILE=1` asks for them; `import seajax` then adds the flag, unless
 
+- JAX's backend already started (the flag would not count), or
+
 - `XLA_FLAGS` already names it (the user decided), or
 - the installed jaxlib is not one it was measured on (`FAST_COMPILE_JAXLIB`): XLA aborts
   the process on a flag it does not know, so a flag that a later jaxlib may drop is only
@@ -50,6 +52,18 @@ SAFE_SCHEDULER_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 _FLAG_NAME = SAFE_SCHEDULER_FLAG.split("=")[0]
 
 
+def _backend_started() -> bool:
+    """Whether JAX's backend is running in this process (then `XLA_FLAGS` no longer counts)."""
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+
+        return bool(getattr(xla_bridge, "_backends", {}))
+    except Exception:  # pragma: no cover - private API moved
+        return False
+
+
 def ensure_safe_xla_flags() -> bool:
     """Add the scheduler flag to `XLA_FLAGS` unless the user already chose a value.
 
@@ -59,16 +73,8 @@ def ensure_safe_xla_flags() -> bool:
     flags = os.environ.get("XLA_FLAGS", "")
     if _FLAG_NAME in flags:
         return True  # the user decided, either way
-    backend_started = False
-    if "jax" in sys.modules:
-        try:
-            from jax._src import xla_bridge
-
-            backend_started = bool(getattr(xla_bridge, "_backends", {}))
-        except Exception:  # pragma: no cover - private API moved
-            backend_started = False
     os.environ["XLA_FLAGS"] = (flags + " " + SAFE_SCHEDULER_FLAG).strip()
-    if backend_started:
+    if _backend_started():
         warnings.warn(
             "seajax: JAX's backend started before `import seajax`, without "
             f"`{SAFE_SCHEDULER_FLAG}`. Batched LAPACK calls side by side in one jitted "
@@ -96,10 +102,13 @@ def _jaxlib_version() -> str | None:
         return None
 
 
-def fast_compile_wanted(environ=None, jaxlib_version: str | None = None) -> bool:
-    """Whether `ensure_fast_compile_flags` would add `FAST_COMPILE_FLAG` (module doc)."""
+def fast_compile_wanted(environ=None, jaxlib_version: str | None = None, *,
+                        default: bool = False) -> bool:  # fmt: skip
+    """Whether `ensure_fast_compile_flags` would add `FAST_COMPILE_FLAG` (module doc):
+    `SEAJAX_FAST_COMPILE` if set, else `default`, on a jaxlib known to have the flag."""
     environ = os.environ if environ is None else environ
-    if environ.get("SEAJAX_FAST_COMPILE", "").strip().lower() not in _ON:
+    asked = environ.get("SEAJAX_FAST_COMPILE")
+    if not (default if asked is None else asked.strip().lower() in _ON):
         return False
     if FAST_COMPILE_FLAG.split("=")[0] in environ.get("XLA_FLAGS", ""):
         return False  # the user decided, either way
@@ -107,13 +116,13 @@ def fast_compile_wanted(environ=None, jaxlib_version: str | None = None) -> bool
     return version is not None and version.startswith(FAST_COMPILE_JAXLIB)
 
 
-def ensure_fast_compile_flags() -> bool:
-    """Add `FAST_COMPILE_FLAG` to `XLA_FLAGS` where `fast_compile_wanted` (module doc).
+def ensure_fast_compile_flags(*, default: bool = False) -> bool:
+    """Add `FAST_COMPILE_FLAG` to `XLA_FLAGS` where `fast_compile_wanted(default=default)`
+    and JAX's backend has not started yet (module doc; after the start it would not count).
 
-    **Returns:** `True` if it was added. Like the scheduler flag, it counts only if JAX's
-    backend has not started yet; unlike it, nothing warns when it comes too late.
+    **Returns:** `True` if it was added.
     """
-    if not fast_compile_wanted():
+    if _backend_started() or not fast_compile_wanted(default=default):
         return False
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
     return True

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 
 from ._cli import identify as _cmd_identify
@@ -166,9 +165,8 @@ def _compile_bound(args) -> bool:
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    if _compile_bound(args):  # before JAX's backend starts (seajax/_xla.py)
-        os.environ.setdefault("SEAJAX_FAST_COMPILE", "1")
-        ensure_fast_compile_flags()
+    # before JAX's backend starts; SEAJAX_FAST_COMPILE decides if set (seajax/_xla.py)
+    ensure_fast_compile_flags(default=_compile_bound(args))
     setup_jax()
     if args.no_cache or args.cache_dir:
         from ._cache import configure_compilation_cache

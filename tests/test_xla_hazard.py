@@ -135,6 +135,22 @@ def test_fast_compile_flag_only_where_wanted_and_known():
     # XLA aborts on a flag it does not know: none for a jaxlib it was not measured on
     assert not fast_compile_wanted(on, "0.11.0")
     assert not fast_compile_wanted(on, "0.4.30")
+    # a default of the caller's (the command line's), which the variable overrides
+    assert fast_compile_wanted({}, "0.10.2", default=True)
+    assert not fast_compile_wanted({"SEAJAX_FAST_COMPILE": "0"}, "0.10.2", default=True)
+    assert not fast_compile_wanted({}, "0.11.0", default=True)
+
+
+def test_fast_compile_flag_is_not_added_once_the_backend_runs(monkeypatch):
+    import jax.numpy as jnp
+
+    from seajax._xla import FAST_COMPILE_FLAG, ensure_fast_compile_flags
+
+    jnp.zeros(1).block_until_ready()  # the backend is running in this process
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.setenv("SEAJAX_FAST_COMPILE", "1")
+    assert ensure_fast_compile_flags(default=True) is False
+    assert FAST_COMPILE_FLAG not in os.environ["XLA_FLAGS"]
 
 
 def test_the_command_line_compiles_fast_for_its_compile_bound_commands():
@@ -166,13 +182,13 @@ np.save(sys.argv[1], np.concatenate([np.asarray(f), np.asarray(K).ravel()]))
 @pytest.mark.slow
 def test_fast_compile_flag_and_xla_default_agree(tmp_path):
     """The older fusion emitters (`SEAJAX_FAST_COMPILE=1`) and XLA's default give the same
-    PSO fitness and LQR gain to rounding."""
+    PSO fitness and LQR gain to rounding; on a jaxlib not known to have the flag, asking
+    for it passes nothing to XLA (which would abort)."""
     import numpy as np
 
     from seajax._xla import fast_compile_wanted
 
-    if not fast_compile_wanted({"SEAJAX_FAST_COMPILE": "1"}):
-        pytest.skip("this jaxlib gets XLA's default emitters either way")
+    known = fast_compile_wanted({"SEAJAX_FAST_COMPILE": "1"})
     ours = ("XLA_FLAGS", "SEAJAX_FAST_COMPILE")
     base = {k: v for k, v in os.environ.items() if k not in ours}
     base["SEAJAX_CACHE_DIR"] = "off"
@@ -183,7 +199,7 @@ def test_fast_compile_flag_and_xla_default_agree(tmp_path):
         out = subprocess.run([sys.executable, "-c", AGREE_SCRIPT, str(path)],
                              env={**base, **extra}, capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr[-2000:]
-        assert out.stdout.split()[0] == str(name == "fast")
+        assert out.stdout.split()[0] == str(name == "fast" and known)
         outs[name] = np.load(path)
     fast, default = outs["fast"], outs["default"]
     assert np.array_equal(np.isfinite(fast), np.isfinite(default))

@@ -187,12 +187,11 @@ class IdentifiedTask(eqx.Module):
         Ci = jnp.concatenate([self.C[self.track], self.y0[self.track][None]])[None]
         # the rest state is the regulator's origin, as the benchmark task's (the model's
         # operating point is immaterial)
-        x_rest = self.x_rest
-        Ks = jnp.concatenate([K[:, :n], -(K[:, :n] @ x_rest)[:, None], K[:, n:]], axis=1)
+        Ks = jnp.concatenate([K[:, :n], -(K[:, :n] @ self.x_rest)[:, None], K[:, n:]], axis=1)
         return DiscreteController(
             dt=self.dt, Ad=Ad, Bd=Bd, C=Cs, M=Ms, K=Ks, k_r=jnp.zeros(1, dt), C_int=Ci,
             u_max=self.force_limit, limits=self.limits,
-            xhat0=jnp.concatenate([x_rest, jnp.ones(1, dt)]), sensors=self.sensors,
+            xhat0=jnp.concatenate([self.x_rest, jnp.ones(1, dt)]), sensors=self.sensors,
         )  # fmt: skip
 
     def simulate(self, K: Float[Array, "1 n_plus_1"]) -> tuple[Array, Array]:

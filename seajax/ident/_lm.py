@@ -13,7 +13,7 @@ stopping state is the `EarlyStopping` record that the Adam loop of `nn` carries 
 
 `train_output_error` is that loop over a state-space model's `params` and its estimation
 block's initial state together (the output-error fits of `nss` and `neural_ss`), and
-`check_blocks` the checks of their two training blocks.
+`check_blocks` / `check_init_window` the checks of their two training blocks.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from jaxtyping import Array, Float
 from ._data import IOData
 from ._early_stopping import EarlyStopping
 
-__all__ = ["trainlm", "train_output_error", "check_blocks"]
+__all__ = ["trainlm", "train_output_error", "check_blocks", "check_init_window"]
 
 
 def check_blocks(train, validation, *, siso: bool = False) -> None:

@@ -28,7 +28,7 @@ from ._cli.common import SimulationError, UsageError, load_cfg, setup_jax
 from ._io import OutputPathError, atomic_write_text, check_output_dir, check_output_file
 from ._xla import ensure_fast_compile_flags
 
-__all__ = ["main", "build_parser", "UsageError", "SimulationError"]
+__all__ = ["main", "run", "build_parser", "UsageError", "SimulationError"]
 
 MAX_SIMULATE_S = 3600.0
 """Longest `seajax simulate --duration` (s): an hour of a rehabilitation session; longer
@@ -190,5 +190,29 @@ def main(argv=None) -> int:
         return 130
 
 
+def run(argv=None) -> None:
+    """The `seajax` program: `main`, then the process ends without the interpreter's teardown.
+
+    After a JAX run, Python's teardown (freeing every module, XLA's client and its
+    threads) took 0.3-0.4 s of a 3 s `seajax tune --preset paper`, with nothing left to
+    do: every output is written atomically before `main` returns. The exit handlers
+    (`atexit`: JAX's, temporary folders', logging's) still run and the standard streams are
+    flushed. With other non-daemon threads alive, or `SEAJAX_FULL_EXIT=1`, the process
+    ends the ordinary way. `main` itself, for calls from Python, never exits.
+    """
+    import atexit
+    import os
+    import threading
+
+    rc = main(argv)
+    if os.environ.get("SEAJAX_FULL_EXIT") == "1" or any(
+            t is not threading.main_thread() and not t.daemon for t in threading.enumerate()):
+        raise SystemExit(rc)
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()

@@ -299,3 +299,42 @@ def test_identify_recovers_a_four_state_mimo_system_through_validate(tmp_path):
     assert s["orders"]["n_x"] >= 4  # noise free, higher orders simulate as well
     fits = [s["free-run"]["outputs"][y]["fit"] for y in ("y1", "y2")]
     assert min(fits) > 99.0, fits
+
+
+_PROGRAM = """
+import atexit, sys, threading, time
+import seajax.cli as cli
+atexit.register(lambda: print("exit handler ran"))
+returned, main = threading.Event(), cli.main
+def main_then_signal(argv):
+    rc = main(argv)
+    returned.set()
+    return rc
+cli.main = main_then_signal
+if sys.argv[1] == "thread":  # a thread still working when the command returns
+    threading.Thread(target=lambda: (returned.wait(), time.sleep(0.3),
+                                     print("thread finished"))).start()
+cli.run(sys.argv[2:])
+"""
+
+
+@pytest.mark.parametrize("thread", ["none", "thread"])
+def test_the_program_ends_with_its_status_its_output_and_its_exit_handlers(thread):
+    """`seajax` (`cli.run`) skips the interpreter's teardown, nothing else (cli.run)."""
+    import subprocess
+    import sys
+
+    def program(*argv):
+        return subprocess.run([sys.executable, "-c", _PROGRAM, thread, *argv],
+                              capture_output=True, text=True, timeout=120)
+
+    ok = program("config", "--defaults")
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout.startswith("# seajax configuration") and "[pso]" in ok.stdout
+    assert ok.stdout.rstrip().endswith("exit handler ran")
+    if thread == "thread":  # the ordinary exit, which waits for the thread
+        assert "thread finished\nexit handler ran" in ok.stdout
+    bad = program("tune", "--iters", "0")
+    assert bad.returncode == 2
+    assert "--iters must be >= 1; got 0" in bad.stderr
+    assert bad.stdout.rstrip().endswith("exit handler ran")

@@ -39,6 +39,15 @@ def test_installed_versions_meet_the_floors():
             assert Version(version(name)) >= floor, (name, version(name), floor)
 
 
+def test_installed_versions_meet_the_requirements():
+    """Every specifier, exclusions included (ml_dtypes 0.7.0 is excluded for its import time)."""
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    for d in deps:
+        req = Requirement(d)
+        assert req.specifier.contains(version(req.name), prereleases=True), (
+            f"{req.name} {version(req.name)} is installed; pyproject.toml asks for {d!r}")
+
+
 def test_jax_has_the_apis_called():
     import inspect
 

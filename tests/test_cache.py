@@ -88,3 +88,102 @@ def test_command_line_cache_flags(flag, tmp_path):
                          env=env, check=True, timeout=120)  # fmt: skip
     got = [ln for ln in out.stdout.splitlines() if ln.startswith("DIR ")][0][4:]
     assert got == ("None" if flag == "--no-cache" else str(tmp_path / "c"))
+
+
+def test_stored_program_is_the_jitted_function_kept_between_runs(tmp_path, monkeypatch):
+    """Stored, found again without building the function, bit for bit the plain jit;
+    another key or other seajax code is another program; a damaged file is replaced; with
+    the cache off nothing is stored."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import jax.random as jr
+    import numpy as np
+
+    from seajax import _cache
+
+    made = []
+    lo, hi = -jnp.ones(2), jnp.ones(2)
+
+    def make():
+        made.append(1)
+
+        def run():
+            r = seajax.pso(lambda x: jnp.sum((x - 0.3) ** 2, axis=-1), lo, hi,
+                           key=jr.PRNGKey(3), n_particles=8, n_iters=30, vectorized=True)
+            return r.best_position, r.best_fitness
+        return run
+
+    plain = jax.jit(make())()
+    before = jax.config.jax_compilation_cache_dir
+    before_min = jax.config.jax_persistent_cache_min_compile_time_secs
+    store = tmp_path / "c" / _cache.PROGRAMS
+    try:
+        seajax.configure_compilation_cache(tmp_path / "c")
+        first = _cache.stored_program("test-pso", make, key={"n": 1})()
+        assert len(made) == 2 and len(list(store.iterdir())) == 1
+        again = _cache.stored_program("test-pso", make, key={"n": 1})()
+        assert len(made) == 2, "a stored program was built again"
+        for got in (first, again):
+            for a, b in zip(got, plain, strict=True):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        _cache.stored_program("test-pso", make, key={"n": 2})
+        assert len(made) == 3 and len(list(store.iterdir())) == 2
+        monkeypatch.setattr(_cache, "_source_digest", lambda: "other code")
+        _cache.stored_program("test-pso", make, key={"n": 2})
+        assert len(made) == 4 and len(list(store.iterdir())) == 3
+        monkeypatch.undo()
+        damaged = _cache._program_file("test-pso", {"n": 1})
+        damaged.write_bytes(b"not an exported program")
+        mended = _cache.stored_program("test-pso", make, key={"n": 1})()
+        assert len(made) == 5
+        np.testing.assert_array_equal(np.asarray(mended[1]), np.asarray(plain[1]))
+        jax.export.deserialize(bytearray(damaged.read_bytes()))  # replaced by a good one
+        seajax.configure_compilation_cache(None)
+        off = _cache.stored_program("test-pso", make, key={"n": 3})()
+        assert len(made) == 6 and len(list(store.iterdir())) == 3
+        np.testing.assert_array_equal(np.asarray(off[1]), np.asarray(plain[1]))
+        seajax.configure_compilation_cache(tmp_path / "c")
+
+        def checked():  # a run-time check calls back to Python: compiled, not stored
+            x = jnp.arange(3.0)
+            return (eqx.error_if(x, x > 5.0, "never raised"),)
+
+        out = _cache.stored_program("test-callback", lambda: checked, key={})()
+        np.testing.assert_array_equal(np.asarray(out[0]), np.arange(3.0))
+        assert len(list(store.iterdir())) == 3
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before_min)
+
+
+@pytest.mark.slow
+def test_a_repeated_tune_loads_its_stored_program_and_gives_the_same_result(tmp_path):
+    """`seajax tune` twice with one cache: the second run finds the stored program; both
+    give the library's `pso` result on the same task bit for bit."""
+    import json
+
+    import jax.numpy as jnp
+    import jax.random as jr
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    cfg = tmp_path / "small.toml"
+    cfg.write_text("[pso]\nn_particles = 6\nn_iters = 25\n")
+    runs, seen = [], None
+    for i in range(2):
+        out = tmp_path / f"tune{i}.json"
+        subprocess.run([sys.executable, "-m", "seajax.cli", "--cache-dir", str(tmp_path / "c"),
+                        "tune", "--config", str(cfg), "--json", str(out)],
+                       env=env, check=True, capture_output=True, timeout=300)  # fmt: skip
+        runs.append(json.loads(out.read_text()))
+        stored = list((tmp_path / "c" / "seajax-programs").iterdir())
+        assert [p.name.startswith("tune-linear-") for p in stored] == [True]
+        stamp = (stored[0].stat().st_ino, stored[0].stat().st_mtime_ns)
+        assert seen in (None, stamp), "the second run wrote its program again"
+        seen = stamp
+    task = seajax.pso_lqr_task()
+    lib = seajax.pso(task.fitness_batch, jnp.ones(2), 100.0 * jnp.ones(2), key=jr.PRNGKey(0),
+                     n_particles=6, n_iters=25, vectorized=True)  # fmt: skip
+    for r in runs:
+        assert r["best_fitness"] == float(lib.best_fitness)
+        assert r["best_position"] == [float(v) for v in lib.best_position]

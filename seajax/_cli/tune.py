@@ -55,6 +55,7 @@ def cmd_tune(args) -> int:
     import jax.random as jr
     import numpy as np
 
+    from .._cache import stored_program
     from .._report.pipeline import params_from_config
     from .._tune.pso import pso
     from .._tune.task import pso_lqr_task
@@ -88,43 +89,51 @@ def cmd_tune(args) -> int:
         args.parametrisation = "log_diag" if args.plant == "stepper" else "paper"
     if args.plant == "stepper":
         return _tune_stepper(args, cfg, params, ps, t_start)
-    task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
-                        effort_weight=c["effort_weight"], r_scale=c["r_scale"],
-                        parametrisation=args.parametrisation)
-    lo, hi = task.bounds
-    if args.parametrisation == "paper":
-        lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
     seed = cfg["run"]["seed"] if args.seed is None else args.seed
     if seed < 0:
         raise UsageError(f"--seed must be >= 0; got {seed}")
 
-    def run():
-        return pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed), n_particles=ps["n_particles"],
-                   n_iters=ps["n_iters"], w=ps["w"], c1=ps["c1"], c2=ps["c2"], vectorized=True)
+    def make():
+        task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
+                            effort_weight=c["effort_weight"], r_scale=c["r_scale"],
+                            parametrisation=args.parametrisation)
+        lo, hi = task.bounds
+        if args.parametrisation == "paper":
+            lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
 
-    # compiled once ahead of time, run once: compile time and run time apart
+        def run():
+            r = pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed),
+                    n_particles=ps["n_particles"], n_iters=ps["n_iters"], w=ps["w"],
+                    c1=ps["c1"], c2=ps["c2"], vectorized=True)
+            return r.best_position, r.best_fitness, r.n_evaluations
+
+        return run
+
+    # compiled once ahead of time, run once: compile time and run time apart; a repeated
+    # run loads the stored program instead of tracing it (seajax/_cache.py)
     t0 = time.perf_counter()
-    compiled = jax.jit(run).lower().compile()
+    compiled = stored_program("tune-linear", make, key={
+        "config": cfg, "pso": ps, "parametrisation": args.parametrisation, "seed": seed})
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = jax.block_until_ready(compiled())
+    best_position, best_fitness, n_evaluations = jax.block_until_ready(compiled())
     run_s = time.perf_counter() - t0
-    best = float(res.best_fitness)
+    best = float(best_fitness)
     out = {
         "task": ("docs/pso_lqr_task.md" if args.preset == "paper" or not args.config
                  else args.config),
         "parametrisation": args.parametrisation,
-        "best_position": np.asarray(res.best_position).tolist(),
+        "best_position": np.asarray(best_position).tolist(),
         "best_fitness": best if np.isfinite(best) else None,
         "ok": bool(np.isfinite(best)),
-        "n_evaluations": int(res.n_evaluations),
+        "n_evaluations": int(n_evaluations),
         "compile_s": round(compile_s, 3),
         "run_s": round(run_s, 4),
-        "evaluations_per_s": float(res.n_evaluations) / run_s,
+        "evaluations_per_s": float(n_evaluations) / run_s,
         "total_s_from_start": round(time.perf_counter() - t_start, 3),
         "seed": seed,
         "device": jax.devices()[0].platform,
-        "dtype": str(res.best_position.dtype),
+        "dtype": str(best_position.dtype),
     }
     if args.json:
         atomic_write_text(args.json, json.dumps(out, indent=2, allow_nan=False))

@@ -338,3 +338,33 @@ def test_the_program_ends_with_its_status_its_output_and_its_exit_handlers(threa
     assert bad.returncode == 2
     assert "--iters must be >= 1; got 0" in bad.stderr
     assert bad.stdout.rstrip().endswith("exit handler ran")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("parametrisation", ["paper", "log_diag"])
+def test_tune_runs_the_full_program_only_after_a_failed_evaluation(parametrisation, tmp_path):
+    """`seajax tune` runs the swarm without the CARE repair first and the full task only
+    if some evaluation failed; either way its result is the library's `pso` on the task
+    (with the repair), bit for bit. In the paper's box no design fails; in the
+    log-diagonal box (1e-2 to 1e6) about 8 % of the sweep's solutions are not `ok`."""
+    import jax.numpy as jnp
+    import jax.random as jr
+
+    import seajax
+
+    cfg = tmp_path / "small.toml"
+    # 20 x 10: in the log-diagonal box the sweep alone fails 13 evaluations and ends at
+    # another best (2.495e-05 against 2.660e-05), so the repair is seen in the result
+    cfg.write_text("[pso]\nn_particles = 20\nn_iters = 10\n")
+    out = tmp_path / "tune.json"
+    assert cli.main(["tune", "--config", str(cfg), "--parametrisation", parametrisation,
+                     "--json", str(out)]) == 0  # fmt: skip
+    res = json.loads(out.read_text())
+    task = seajax.pso_lqr_task(parametrisation=parametrisation)
+    lo, hi = (jnp.ones(2), 100.0 * jnp.ones(2)) if parametrisation == "paper" else task.bounds
+    lib = seajax.pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(0), n_particles=20,
+                     n_iters=10, vectorized=True)  # fmt: skip
+    assert res["with_repair"] == (parametrisation == "log_diag")
+    assert res["n_failed"] == int(lib.n_failed)  # after the repair
+    assert res["best_fitness"] == float(lib.best_fitness)
+    assert res["best_position"] == [float(v) for v in lib.best_position]

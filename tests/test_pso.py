@@ -117,6 +117,14 @@ def test_non_finite_fitness_counts_as_inf():
     r = seajax.pso(f, -3 * jnp.ones(2), 3 * jnp.ones(2), key=jr.PRNGKey(2), n_iters=80)
     assert bool(jnp.isfinite(r.best_fitness)) and float(r.best_position[0]) <= 0
     assert float(r.best_fitness) < 1e-3
+    # n_failed counts the non-finite evaluations: the same swarm told step by step
+    state, failed = seajax.pso_init(-3 * jnp.ones(2), 3 * jnp.ones(2), key=jr.PRNGKey(2)), 0
+    for _ in range(80):
+        fx = jax.vmap(f)(seajax.pso_ask(state))
+        failed += int(np.sum(~np.isfinite(np.asarray(fx))))
+        state = seajax.pso_tell(state, fx)
+    assert 0 < failed < r.n_evaluations
+    assert int(r.n_failed) == int(state.n_failed) == failed
 
 
 @pytest.mark.slow
@@ -160,7 +168,7 @@ def test_checkpoint_resume_is_bit_for_bit(tmp_path):
     assert bool(jnp.all(done.history == full.history))
     assert bool(jnp.all(done.state.position == full.state.position))
     assert float(done.best_fitness) == float(full.best_fitness)
-    with pytest.raises(ValueError, match="has 13 arrays; the template"):
+    with pytest.raises(ValueError, match="has 14 arrays; the template"):
         seajax.load_checkpoint(path, (full.state,))
 
 

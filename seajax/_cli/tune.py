@@ -48,6 +48,7 @@ def add_parser(sub) -> None:
 
 
 def cmd_tune(args) -> int:
+    import dataclasses
     import json
     import time
 
@@ -93,31 +94,45 @@ def cmd_tune(args) -> int:
     if seed < 0:
         raise UsageError(f"--seed must be >= 0; got {seed}")
 
-    def make():
-        task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
-                            effort_weight=c["effort_weight"], r_scale=c["r_scale"],
-                            parametrisation=args.parametrisation)
-        lo, hi = task.bounds
-        if args.parametrisation == "paper":
-            lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
+    def make(linsolve):
+        def build():
+            task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"],
+                                dt=c["dt"], effort_weight=c["effort_weight"],
+                                r_scale=c["r_scale"], parametrisation=args.parametrisation)
+            task = dataclasses.replace(task, linsolve=linsolve)
+            lo, hi = task.bounds
+            if args.parametrisation == "paper":
+                lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
 
-        def run():
-            r = pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed),
-                    n_particles=ps["n_particles"], n_iters=ps["n_iters"], w=ps["w"],
-                    c1=ps["c1"], c2=ps["c2"], vectorized=True)
-            return r.best_position, r.best_fitness, r.n_evaluations
+            def run():
+                r = pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed),
+                        n_particles=ps["n_particles"], n_iters=ps["n_iters"], w=ps["w"],
+                        c1=ps["c1"], c2=ps["c2"], vectorized=True)
+                return r.best_position, r.best_fitness, r.n_evaluations, r.n_failed
 
-        return run
+            return run
 
-    # compiled once ahead of time, run once: compile time and run time apart; a repeated
-    # run loads the stored program instead of tracing it (seajax/_cache.py)
-    t0 = time.perf_counter()
-    compiled = stored_program("tune-linear", make, key={
-        "config": cfg, "pso": ps, "parametrisation": args.parametrisation, "seed": seed})
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    best_position, best_fitness, n_evaluations = jax.block_until_ready(compiled())
-    run_s = time.perf_counter() - t0
+        return build
+
+    # Compiled once ahead of time, run once: compile time and run time apart. A repeated
+    # run loads the stored program instead of tracing it (seajax/_cache.py). First the
+    # swarm without the CARE repair (`linsolve="sweep"`), a program that compiles in
+    # about half the time: the repair re-solves only designs whose batched solution is
+    # not `ok`, each of which scores +inf there, so with no failed evaluation it is the
+    # full task's run; otherwise the full program runs too (DESIGN.md, "Start-up").
+    key = {"config": cfg, "pso": ps, "parametrisation": args.parametrisation, "seed": seed}
+    compile_s = run_s = 0.0
+    for linsolve in ("sweep", "auto"):
+        t0 = time.perf_counter()
+        compiled = stored_program(f"tune-linear-{linsolve}", make(linsolve), key=key)
+        compile_s += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        best_position, best_fitness, n_evaluations, n_failed = jax.block_until_ready(
+            compiled())
+        run_s += time.perf_counter() - t0
+        if int(n_failed) == 0:
+            break
+    repaired = linsolve == "auto"
     best = float(best_fitness)
     out = {
         "task": ("docs/pso_lqr_task.md" if args.preset == "paper" or not args.config
@@ -127,6 +142,8 @@ def cmd_tune(args) -> int:
         "best_fitness": best if np.isfinite(best) else None,
         "ok": bool(np.isfinite(best)),
         "n_evaluations": int(n_evaluations),
+        "n_failed": int(n_failed),
+        "with_repair": repaired,
         "compile_s": round(compile_s, 3),
         "run_s": round(run_s, 4),
         "evaluations_per_s": float(n_evaluations) / run_s,

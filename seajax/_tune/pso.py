@@ -45,7 +45,9 @@ class PSOResult(eqx.Module):
     - `best_position`: `(n_dims,)`, the best point found; `best_fitness`: its fitness.
     - `history`: `(n_iters,)`, the best fitness after each iteration (pyswarms'
       `cost_history`); after an early stop the remaining entries repeat the final best.
-    - `n_evaluations`: fitness evaluations made (`n_iterations * n_particles`).
+    - `n_evaluations`: fitness evaluations made (`n_iterations * n_particles`);
+      `n_failed`: those whose fitness was not finite (scored `+inf`: for the LQR task, a
+      design without a stabilising solution, or one its solver did not solve).
     - `n_iterations`: iterations run (less than `n_iters` after an early stop).
     - `stopped_early`: `True` if the tolerance stopped the run.
     - `ok`: `True` if some evaluation gave a finite fitness. `False` when every
@@ -58,6 +60,7 @@ class PSOResult(eqx.Module):
     best_fitness: Float[Array, ""]
     history: Float[Array, " n_iters"]
     n_evaluations: Int[Array, ""]
+    n_failed: Int[Array, ""]
     n_iterations: Int[Array, ""]
     stopped_early: Bool[Array, ""]
     ok: Bool[Array, ""]
@@ -127,6 +130,7 @@ def _result(state: PSOState, history, options: PSOOptions) -> PSOResult:
         best_fitness=state.best_fitness,
         history=history,
         n_evaluations=state.n_evaluations,
+        n_failed=state.n_failed,
         n_iterations=state.iteration,
         stopped_early=stopped,
         ok=jnp.isfinite(state.best_fitness),

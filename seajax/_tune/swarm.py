@@ -54,7 +54,8 @@ class PSOState(eqx.Module):
     - `best_position`, `best_fitness`: the swarm's best (global best, star topology).
     - `lower`, `upper`: the box bounds, `(n_dims,)`.
     - `iteration`: iterations (swarm evaluations) told so far; `n_evaluations`:
-      fitness evaluations so far (`iteration * n_particles`).
+      fitness evaluations so far (`iteration * n_particles`); `n_failed`: those of them
+      whose fitness was not finite (NaN or an infinity, scored `+inf`).
     - `stall`: consecutive iterations whose best improved by less than the tolerance
       `tol` of the options (pyswarms' `ftol` counter).
     - `key`: the PRNG key for the next step.
@@ -70,6 +71,7 @@ class PSOState(eqx.Module):
     upper: Float[Array, " n_dims"]
     iteration: Int[Array, ""]
     n_evaluations: Int[Array, ""]
+    n_failed: Int[Array, ""]
     stall: Int[Array, ""]
     key: PRNGKeyArray
 
@@ -144,6 +146,7 @@ def pso_init(
         upper=upper,
         iteration=jnp.zeros((), int_t),
         n_evaluations=jnp.zeros((), int_t),
+        n_failed=jnp.zeros((), int_t),
         stall=jnp.zeros((), int_t),
         key=key,
     )
@@ -198,7 +201,8 @@ def tell(state: PSOState, fitness, options: PSOOptions) -> PSOState:
     w, c1, c2, tol = options.w, options.c1, options.c2, options.tol
     for name, value in (("w", w), ("c1", c1), ("c2", c2)):
         check_broadcast(f"`{name}`", value, shape)
-    f = jnp.where(jnp.isfinite(f), f, jnp.inf)  # NaN and -inf too: never a best
+    finite = jnp.isfinite(f)
+    f = jnp.where(finite, f, jnp.inf)  # NaN and -inf too: never a best
     better = f < state.pbest_fitness
     pbest_fitness = jnp.where(better, f, state.pbest_fitness)
     pbest_position = jnp.where(better[:, None], state.position, state.pbest_position)
@@ -237,6 +241,7 @@ def tell(state: PSOState, fitness, options: PSOOptions) -> PSOState:
         upper=state.upper,
         iteration=state.iteration + 1,
         n_evaluations=state.n_evaluations + f.shape[0],
+        n_failed=state.n_failed + jnp.sum(~finite).astype(state.n_failed.dtype),
         stall=stall,
         key=key,
     )

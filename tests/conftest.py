@@ -60,3 +60,17 @@ def _stay_under_the_map_cap():
     yield
     release_compiled_code()
 
+
+
+# The full suite runs on two xdist workers, a file each at a time (`--dist loadfile`),
+# in collection order. These files took longest in a timed run (test_notebooks.py 330 s
+# of the workers' time, test_cli.py 145 s, test_stepper_task.py 120 s,
+# test_ident_identify.py 75 s, of about 1,800 s): started first, they do not leave one
+# worker running alone at the end while the other is idle.
+LONGEST_FIRST = ("test_notebooks.py", "test_cli.py", "test_stepper_task.py",
+                 "test_ident_identify.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files in order

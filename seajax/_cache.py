@@ -1,9 +1,8 @@
 """The persistent compilation cache: on by default, in a per-user folder.
 
-Most of a first `seajax` run is XLA compilation (the paper's PSO task: about 8 s of an
-11 s `seajax tune --preset paper` on 2 cores); JAX's persistent cache keeps compiled
-programs on disk, so that a repeated run loads them (measured: 11.1 s -> 4.6 s for the
-whole process). On import, seajax points JAX's cache at
+Most of a first `seajax` run is XLA compilation; JAX's persistent cache keeps compiled
+programs on disk, so that a repeated run loads them (the measurements: DESIGN.md,
+"Compilation" and "Start-up"). On import, seajax points JAX's cache at
 
 - `$SEAJAX_CACHE_DIR` if set (an empty value, `0`, `off` or `none` turns the cache
   off), else

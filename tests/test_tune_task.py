@@ -175,6 +175,9 @@ def test_errors(task):
         task.with_parametrisation("full")
     with pytest.raises(ValueError, match="`horizon` must be a positive multiple of `dt`"):
         seajax.pso_lqr_task(horizon=1.0005)
+    with pytest.raises(ValueError, match="`linsolve` must be one of .* got 'qr'"):
+        seajax.pso_lqr_task(linsolve="qr")
+    assert seajax.pso_lqr_task(linsolve="sweep").linsolve == "sweep"
     with pytest.raises(ValueError, match=r"`p` must have shape \(2,\)"):
         task.weights(jnp.ones(3))
     with pytest.raises(ValueError, match=r"`P` must have shape \(n_particles, 2\)"):

@@ -48,7 +48,6 @@ def add_parser(sub) -> None:
 
 
 def cmd_tune(args) -> int:
-    import dataclasses
     import json
     import time
 
@@ -98,8 +97,8 @@ def cmd_tune(args) -> int:
         def build():
             task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"],
                                 dt=c["dt"], effort_weight=c["effort_weight"],
-                                r_scale=c["r_scale"], parametrisation=args.parametrisation)
-            task = dataclasses.replace(task, linsolve=linsolve)
+                                r_scale=c["r_scale"], parametrisation=args.parametrisation,
+                                linsolve=linsolve)
             lo, hi = task.bounds
             if args.parametrisation == "paper":
                 lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])

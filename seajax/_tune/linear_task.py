@@ -36,6 +36,7 @@ from .._control.exact_cost import exact_cost, exact_cost_batched
 from .._control.exo import ExoSignal, sine_signal, step_signal
 from .._control.lqr import lqr
 from .._control.riccati import care_batched
+from .._linalg.solve import check_linsolve
 from .._params import SEAParams
 from .._plant.linear import linear_model
 from .._precision import warn_if_float32
@@ -199,6 +200,7 @@ def linear_task(
     effort_weight: float = 1e-9,
     r_scale: float = 1e-6,
     parametrisation: str = "paper",
+    linsolve: str = "auto",
 ) -> LQRTask:
     r"""The benchmark task of `docs/pso_lqr_task.md` (defaults), or a variant of it:
     `pso_lqr_task(plant="linear")`.
@@ -208,7 +210,9 @@ def linear_task(
     on the output mass), augmented with $\dot\xi = x_2 - r$ (LQI, paper_notes.md item 16).
     Inputs: `r` a step of `reference` m at t = 0; $F_{load} = m_{arm} g
     \sin(\theta_0 + \omega t)$, $\omega = (\theta_1 - \theta_0)/T$ (Eq. 21; exactly a
-    sinusoid). Horizon `horizon` s on a `dt` grid, both ends sampled.
+    sinusoid). Horizon `horizon` s on a `dt` grid, both ends sampled. `linsolve`: that of
+    `fitness_batch`'s `seajax.care_batched` (`"auto"`: the sweep and the repair; `"sweep"`:
+    without the repair, a design the sweep does not solve scores `+inf`).
 
     **Returns:** an `LQRTask`; `task.fitness_batch` is the swarm fitness, `task.bounds`
     the box.
@@ -220,6 +224,7 @@ def linear_task(
         raise ValueError(
             f"`parametrisation` must be one of {PARAMETRISATIONS}; got {parametrisation!r}"
         )
+    linsolve = check_linsolve(linsolve)
     for name, v in (("reference", reference), ("horizon", horizon), ("dt", dt),
                     ("effort_weight", effort_weight), ("r_scale", r_scale),
                     ("theta_start", theta_start), ("theta_end", theta_end)):
@@ -250,6 +255,7 @@ def linear_task(
         ),
         n_samples=int(round(n_steps)) + 1,
         parametrisation=parametrisation,
+        linsolve=linsolve,
     )  # fmt: skip
 
 

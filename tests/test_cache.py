@@ -90,6 +90,7 @@ def test_command_line_cache_flags(flag, tmp_path):
     assert got == ("None" if flag == "--no-cache" else str(tmp_path / "c"))
 
 
+@pytest.mark.slow
 def test_stored_program_is_the_jitted_function_kept_between_runs(tmp_path, monkeypatch):
     """Stored, found again without building the function, bit for bit the plain jit;
     another key or other seajax code is another program; a damaged file is replaced; with

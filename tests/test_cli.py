@@ -110,6 +110,7 @@ def test_missing_config_file(tmp_path, capsys):
     assert "config file not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_simulate_command(tmp_path, capsys):
     out = tmp_path / "states.csv"
     rc = cli.main(["simulate", "--duration", "0.05", "--samples", "11", "--out", str(out)])
@@ -142,6 +143,7 @@ def _two_state_records(tmp_path):
     return paths
 
 
+@pytest.mark.slow
 def test_identify_scores_on_a_separate_validation_record(tmp_path, capsys):
     est, val = _two_state_records(tmp_path)
     out = tmp_path / "scores.json"
@@ -272,6 +274,7 @@ def test_tune_command(tmp_path, capsys):
     assert all(1.0 <= p <= 100.0 for p in res["best_position"])
 
 
+@pytest.mark.slow
 def test_identify_recovers_a_four_state_mimo_system_through_validate(tmp_path):
     """A stable 4-state, 2-input, 2-output system in a random basis (poles 0.9, 0.7,
     0.5 +- 0.3j), noise free: the subspace model chosen by the command simulates the

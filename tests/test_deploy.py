@@ -115,6 +115,7 @@ int main(void) {{
     return header, np.array([float(v) for v in run.stdout.split()])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
 def test_c_header_compiles_and_matches_python(ctrl, tmp_path):
     # a saturating limit so that the clip and the anti-windup branch run too

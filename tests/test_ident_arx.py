@@ -43,6 +43,7 @@ def test_arx_exact_on_noise_free_data():
     np.testing.assert_allclose(ysim[:, 1], y2, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_armax_recovers_coefficients(armax_model):
     m = armax_model
     np.testing.assert_allclose(np.asarray(m.a[0]), A_TRUE[1:], atol=0.02)

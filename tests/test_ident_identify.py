@@ -8,6 +8,7 @@ import scipy.signal
 from seajax import ident
 
 
+@pytest.mark.slow
 def test_identify_all_families_on_held_back_block():
     rng = np.random.default_rng(0)
     u = rng.standard_normal(1200)

@@ -31,6 +31,7 @@ def blocks():
     return d.slice(0, 600), d.slice(600, 750), d.slice(750, 900)
 
 
+@pytest.mark.slow
 def test_learns_a_static_input_nonlinearity_the_linear_model_misses(blocks):
     tr, va, te = blocks
     lin = ident.n4sid(tr, 1, stable=True, detrend=True)
@@ -42,6 +43,7 @@ def test_learns_a_static_input_nonlinearity_the_linear_model_misses(blocks):
     assert float(np.nanmin(fit.val_rmse)) <= float(fit.val_rmse[0]) + 1e-12
 
 
+@pytest.mark.slow
 def test_predict_follows_the_protocol(blocks):
     tr, va, te = blocks
     m = ident.neural_ss(tr, va, key=jr.PRNGKey(1), n_x=1, hidden=4, epochs=5).model
@@ -63,6 +65,7 @@ def test_bad_arguments_are_named(blocks):
         ident.neural_ss(tr, [va], key=jr.PRNGKey(0))
 
 
+@pytest.mark.slow
 def test_saved_and_loaded_bit_for_bit(blocks, tmp_path):
     import equinox as eqx
 

@@ -51,6 +51,7 @@ def models():
     }  # fmt: skip
 
 
+@pytest.mark.slow
 def test_every_family_round_trips_bit_for_bit(models, tmp_path):
     tr, va, ms = models
     path = ident.save_models(tmp_path / "m.npz", ms, chosen="arx", dt=tr.dt,
@@ -82,6 +83,7 @@ def test_every_family_round_trips_bit_for_bit(models, tmp_path):
     np.testing.assert_array_equal(A, np.asarray(ms["ss"].A))
 
 
+@pytest.mark.slow
 def test_the_two_tank_neural_state_space_round_trips(tmp_path):
     m = _nss_model()
     data = ident.IOData(np.linspace(2.0, 5.0, 60), 4.0 + np.sin(np.arange(60) / 9.0), 4.0)

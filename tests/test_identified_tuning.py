@@ -51,6 +51,7 @@ def task():
                                   output_names=("x1", "x2"))  # fmt: skip
 
 
+@pytest.mark.slow
 def test_gain_is_scipys_discrete_lqi(task):
     p = jnp.array([30.0, 2.0])
     lq = task.gain(p)
@@ -136,6 +137,7 @@ def test_sampled_loop_on_the_sea_matches_the_engine(task):
     assert np.max(np.abs(np.linalg.eigvals(np.asarray(A_cl)))) < 1
 
 
+@pytest.mark.slow
 def test_the_operating_point_is_carried_by_the_controller():
     """The same plant described about another operating point (both carriage and plate
     displaced by `a`, no force: an equilibrium of the free SEA) gives the same loop: the
@@ -211,6 +213,7 @@ def _model_file(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_cli_tune_on_a_model_file(tmp_path, capsys):
     f, out, ctrl = _model_file(tmp_path), tmp_path / "t.json", tmp_path / "c.json"
     rc = cli.main(["tune", "--model", str(f), "--iters", "5", "--json", str(out),

@@ -46,6 +46,7 @@ def test_lqe_random_system_matches_scipy():
     assert np.allclose(np.asarray(L), Pref @ Cr.T / Rn[0, 0], rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_dlqe_matches_python_control():
     Ad, Bd, _ = seajax.c2d(LM.A, LM.B, 1e-3)
     Qd, Rd = QN * 1e-3, RN / 1e-3

@@ -110,6 +110,7 @@ def test_determinism_and_ask_tell_equals_pso():
     assert float(state.best_fitness) == float(a.best_fitness)
 
 
+@pytest.mark.slow
 def test_non_finite_fitness_counts_as_inf():
     def f(x):  # NaN on half the box
         return jnp.where(x[0] > 0, jnp.nan, jnp.sum((x + 1.0) ** 2))

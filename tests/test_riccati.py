@@ -405,6 +405,7 @@ def test_stable_flag_agrees_with_eigenvalues_of_returned_gain():
                     assert bool(sol.stable) == truth
 
 
+@pytest.mark.slow
 def test_polished_stable_under_vmap_is_the_per_design_rule():
     # `stable` after polishing: the certificate where it holds, else Lyapunov's test. Under
     # vmap the test runs only when some design of the batch lacks the certificate.

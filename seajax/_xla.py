@@ -22,7 +22,6 @@ Results agree to rounding (about 1e-11 relative on the PSO fitness, tested).
 `SEAJAX_FAST_COMPILE=1` asks for them; `import seajax` then adds the flag, unless
 
 - JAX's backend already started (the flag would not count), or
-
 - `XLA_FLAGS` already names it (the user decided), or
 - the installed jaxlib is not one it was measured on (`FAST_COMPILE_JAXLIB`): XLA aborts
   the process on a flag it does not know, so a flag that a later jaxlib may drop is only
@@ -90,7 +89,8 @@ def ensure_safe_xla_flags() -> bool:
 
 FAST_COMPILE_FLAG = "--xla_cpu_use_fusion_emitters=false"
 FAST_COMPILE_JAXLIB = ("0.10.",)  # jaxlib releases known to have the flag (prefixes)
-_ON = {"1", "true", "yes", "on"}
+ON_VALUES = {"1", "true", "yes", "on"}
+"""What turns an environment switch of seajax on."""
 
 
 def _jaxlib_version() -> str | None:
@@ -108,7 +108,7 @@ def fast_compile_wanted(environ=None, jaxlib_version: str | None = None, *,
     `SEAJAX_FAST_COMPILE` if set, else `default`, on a jaxlib known to have the flag."""
     environ = os.environ if environ is None else environ
     asked = environ.get("SEAJAX_FAST_COMPILE")
-    if not (default if asked is None else asked.strip().lower() in _ON):
+    if not (default if asked is None else asked.strip().lower() in ON_VALUES):
         return False
     if FAST_COMPILE_FLAG.split("=")[0] in environ.get("XLA_FLAGS", ""):
         return False  # the user decided, either way

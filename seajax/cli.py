@@ -194,19 +194,23 @@ def run(argv=None) -> None:
     """The `seajax` program: `main`, then the process ends without the interpreter's teardown.
 
     After a JAX run, Python's teardown (freeing every module, XLA's client and its
-    threads) took 0.3-0.4 s of a 3 s `seajax tune --preset paper`, with nothing left to
-    do: every output is written atomically before `main` returns. The exit handlers
-    (`atexit`: JAX's, temporary folders', logging's) still run and the standard streams are
-    flushed. With other non-daemon threads alive, or `SEAJAX_FULL_EXIT=1`, the process
-    ends the ordinary way. `main` itself, for calls from Python, never exits.
+    threads) is a noticeable part of a short command (DESIGN.md, "Start-up"), with nothing
+    left to do: every output is written atomically before `main` returns. The exit
+    handlers (`atexit`: JAX's, temporary folders', logging's) still run and the standard
+    streams are flushed. With other non-daemon threads alive, or `SEAJAX_FULL_EXIT` on
+    (`1`, `true`, `yes`, `on`), the process ends the ordinary way. `main` itself, for calls
+    from Python, never exits.
     """
     import atexit
     import os
     import threading
 
+    from ._xla import ON_VALUES
+
     rc = main(argv)
-    if os.environ.get("SEAJAX_FULL_EXIT") == "1" or any(
-            t is not threading.main_thread() and not t.daemon for t in threading.enumerate()):
+    full = os.environ.get("SEAJAX_FULL_EXIT", "").strip().lower() in ON_VALUES
+    others = any(t is not threading.main_thread() and not t.daemon for t in threading.enumerate())
+    if full or others:
         raise SystemExit(rc)
     atexit._run_exitfuncs()
     sys.stdout.flush()

@@ -61,7 +61,6 @@ def _stay_under_the_map_cap():
     release_compiled_code()
 
 
-
 # The full suite runs on two xdist workers, a file each at a time (`--dist loadfile`),
 # in collection order. These files took longest in a timed run (test_notebooks.py 330 s
 # of the workers' time, test_cli.py 145 s, test_stepper_task.py 120 s,

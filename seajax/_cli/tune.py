@@ -50,6 +50,7 @@ def add_parser(sub) -> None:
 def cmd_tune(args) -> int:
     import json
     import time
+    from functools import partial
 
     import jax
     import jax.random as jr
@@ -93,25 +94,21 @@ def cmd_tune(args) -> int:
     if seed < 0:
         raise UsageError(f"--seed must be >= 0; got {seed}")
 
-    def make(linsolve):
-        def build():
-            task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"],
-                                dt=c["dt"], effort_weight=c["effort_weight"],
-                                r_scale=c["r_scale"], parametrisation=args.parametrisation,
-                                linsolve=linsolve)
-            lo, hi = task.bounds
-            if args.parametrisation == "paper":
-                lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
+    def build(linsolve):
+        task = pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
+                            effort_weight=c["effort_weight"], r_scale=c["r_scale"],
+                            parametrisation=args.parametrisation, linsolve=linsolve)
+        lo, hi = task.bounds
+        if args.parametrisation == "paper":
+            lo, hi = jax.numpy.asarray(ps["lower"]), jax.numpy.asarray(ps["upper"])
 
-            def run():
-                r = pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed),
-                        n_particles=ps["n_particles"], n_iters=ps["n_iters"], w=ps["w"],
-                        c1=ps["c1"], c2=ps["c2"], vectorized=True)
-                return r.best_position, r.best_fitness, r.n_evaluations, r.n_failed
+        def run():
+            r = pso(task.fitness_batch, lo, hi, key=jr.PRNGKey(seed),
+                    n_particles=ps["n_particles"], n_iters=ps["n_iters"], w=ps["w"],
+                    c1=ps["c1"], c2=ps["c2"], vectorized=True)
+            return r.best_position, r.best_fitness, r.n_evaluations, r.n_failed
 
-            return run
-
-        return build
+        return run
 
     # Compiled once ahead of time, run once: compile time and run time apart. A repeated
     # run loads the stored program instead of tracing it (seajax/_cache.py). First the
@@ -121,14 +118,16 @@ def cmd_tune(args) -> int:
     # full task's run; otherwise the full program runs too (DESIGN.md, "Start-up").
     key = {"config": cfg, "pso": ps, "parametrisation": args.parametrisation, "seed": seed}
     compile_s = run_s = 0.0
+    evaluated = 0  # by both runs when the full one follows
     for linsolve in ("sweep", "auto"):
         t0 = time.perf_counter()
-        compiled = stored_program(f"tune-linear-{linsolve}", make(linsolve), key=key)
+        compiled = stored_program(f"tune-linear-{linsolve}", partial(build, linsolve), key=key)
         compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         best_position, best_fitness, n_evaluations, n_failed = jax.block_until_ready(
             compiled())
         run_s += time.perf_counter() - t0
+        evaluated += int(n_evaluations)
         if int(n_failed) == 0:
             break
     repaired = linsolve == "auto"
@@ -145,7 +144,7 @@ def cmd_tune(args) -> int:
         "with_repair": repaired,
         "compile_s": round(compile_s, 3),
         "run_s": round(run_s, 4),
-        "evaluations_per_s": float(n_evaluations) / run_s,
+        "evaluations_per_s": evaluated / run_s,
         "total_s_from_start": round(time.perf_counter() - t_start, 3),
         "seed": seed,
         "device": jax.devices()[0].platform,

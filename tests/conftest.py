@@ -29,6 +29,13 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not i
 # (`seajax/_xla.py`, tested both ways in test_xla_hazard.py). SEAJAX_FAST_COMPILE=0 runs
 # the suite with XLA's default. Subprocesses (notebooks, commands) inherit the choice.
 os.environ.setdefault("SEAJAX_FAST_COMPILE", "1")
+# For the same reason the suite compiles with JAX's `jax_disable_most_optimizations`
+# (LLVM without its optimisation passes): backend compilation about halves, the full run
+# from about 20 to about 13 minutes on 2 cores (DESIGN.md, "Compilation"). The programs
+# give the default's results to rounding (test_xla_hazard.py); a test that compares two
+# compiled programs bit for bit is marked `xla_default` and runs with XLA's default
+# optimisation, as users run it. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the whole suite so.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
@@ -38,6 +45,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+REDUCED_OPTIMISATION = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in (
+    "1", "true", "yes", "on")
+jax.config.update("jax_disable_most_optimizations", REDUCED_OPTIMISATION)
 _ours = os.environ.get("SEAJAX_TEST_JAX_CACHE")
 if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     # the cache directory above is for the subprocesses only (module doc)
@@ -47,6 +57,22 @@ import pytest  # noqa: E402
 
 import seajax  # noqa: E402, F401
 from seajax._xla import release_compiled_code  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _xla_default_where_marked(request, monkeypatch):
+    """A test marked `xla_default` compiles with XLA's default optimisation (module doc),
+    and so do the subprocesses it starts; programs compiled before are dropped first."""
+    if not REDUCED_OPTIMISATION or request.node.get_closest_marker("xla_default") is None:
+        yield
+        return
+    monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "0")
+    jax.clear_caches()
+    jax.config.update("jax_disable_most_optimizations", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", True)
 
 
 @pytest.fixture(autouse=True)

@@ -344,6 +344,7 @@ def test_the_program_ends_with_its_status_its_output_and_its_exit_handlers(threa
 
 
 @pytest.mark.slow
+@pytest.mark.xla_default  # the two programs and the library's, bit for bit
 @pytest.mark.parametrize("parametrisation", ["paper", "log_diag"])
 def test_tune_runs_the_full_program_only_after_a_failed_evaluation(parametrisation, tmp_path):
     """`seajax tune` runs the swarm without the CARE repair first and the full task only

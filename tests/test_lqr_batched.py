@@ -47,8 +47,10 @@ def test_sea_designs_match_python_control(sea_batch):
 
 
 @pytest.mark.slow
+@pytest.mark.xla_default  # programs of other batch sizes, to 1e-13
 def test_chunking_does_not_change_results(sea_batch):
-    Q, R, res = sea_batch
+    Q, R, _ = sea_batch  # its result may come from another optimisation level
+    res = seajax.lqr_batched(A4, B4, Q, R, integral_action=C_INT, batch_size=8)
     whole = seajax.lqr_batched(A4, B4, Q, R, integral_action=C_INT, batch_size=None)
     np.testing.assert_allclose(np.asarray(whole.K), np.asarray(res.K), rtol=1e-13, atol=0)
     single = seajax.lqr_batched(A4, B4, Q[5], R[5], integral_action=C_INT)

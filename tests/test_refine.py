@@ -128,6 +128,7 @@ def test_refine_resumable_interrupted_and_resumed_equals_one_run(opt, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xla_default  # chunked and whole runs, bit for bit
 def test_refine_lqr_with_checkpoint_equals_plain(task, tmp_path):
     p0 = jnp.array([3.0, 10.0])
     kw = dict(max_steps=6, tol=0.0)

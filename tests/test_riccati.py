@@ -341,6 +341,7 @@ def test_gauss_jordan_keeps_digits_with_large_pivots():
     np.testing.assert_allclose(x, [[1e10 / (3.6e10 + 1.0), 2e10 / (3.6e10 + 1.0)]], rtol=1e-15)
 
 
+@pytest.mark.xla_default  # a residual bound at the default's rounding level
 def test_dare_newton_refinement_with_tiny_r():
     # well-conditioned X (cond about 7) but R = 5e-6: the doubling alone leaves 4e-7
     A = np.array([[0.56129046, 0.30706463], [0.28694661, 0.87801236]])

@@ -180,6 +180,7 @@ np.save(sys.argv[1], np.concatenate([np.asarray(f), np.asarray(K).ravel()]))
 
 
 @pytest.mark.slow
+@pytest.mark.xla_default  # its subprocesses compare against XLA's default
 def test_fast_compile_flag_and_xla_default_agree(tmp_path):
     """The older fusion emitters (`SEAJAX_FAST_COMPILE=1`) and XLA's default give the same
     PSO fitness and LQR gain to rounding; on a jaxlib not known to have the flag, asking
@@ -206,3 +207,48 @@ def test_fast_compile_flag_and_xla_default_agree(tmp_path):
     finite = np.isfinite(fast)
     assert finite.sum() > 10
     np.testing.assert_allclose(fast[finite], default[finite], rtol=1e-9, atol=0)
+
+
+@pytest.mark.slow
+def test_reduced_optimisation_of_the_suite_and_xla_default_agree():
+    """The test suite compiles with `jax_disable_most_optimizations` (tests/conftest.py):
+    its programs give XLA's default results to rounding, for the PSO fitness (Riccati
+    solver and exact cost), an LQR gain and a saturated diffrax closed loop."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import jax.random as jr
+    import numpy as np
+
+    import seajax
+
+    task = seajax.pso_lqr_task()
+    lo, hi = task.bounds
+    P = jr.uniform(jr.PRNGKey(3), (32, lo.shape[0]), minval=lo, maxval=hi)
+    p = seajax.SEAParams()
+    sc = seajax.Scenario(seajax.StepReference(0.02), (seajax.ForearmLoad(duration=0.3),))
+    ts = jnp.linspace(0.0, 0.3, 301)
+
+    def results():
+        jax.clear_caches()
+        f = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(task, P)
+        ctrl = seajax.sea_lqr(p, jnp.eye(5), jnp.array([[1e-6]]))
+        y = seajax.closed_loop(p, ctrl, sc, ts, force_limit=12.0).y
+        return [np.asarray(a) for a in (f, ctrl.K, y)]
+
+    before = jax.config.values["jax_disable_most_optimizations"]
+    try:
+        jax.config.update("jax_disable_most_optimizations", True)
+        reduced = results()
+        jax.config.update("jax_disable_most_optimizations", False)
+        default = results()
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
+        jax.clear_caches()
+    f_r, f_d = reduced[0], default[0]
+    assert np.array_equal(np.isfinite(f_r), np.isfinite(f_d)) and np.isfinite(f_d).sum() > 10
+    ok = np.isfinite(f_d)
+    np.testing.assert_allclose(f_r[ok], f_d[ok], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(reduced[1], default[1], rtol=1e-9, atol=0)
+    scale = np.max(np.abs(default[2]))
+    np.testing.assert_allclose(reduced[2], default[2], rtol=0, atol=1e-9 * scale)

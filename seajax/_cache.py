@@ -17,20 +17,21 @@ optimisation).
 In a folder of seajax's (the default, or one given to `configure_compilation_cache`),
 every program is cached, however fast it compiled: JAX's own rule caches only programs
 that took a second or more, and a repeated `seajax tune --preset paper` then still
-compiled some twenty small programs, 0.5 s of its 3.5 s (measured: 3.5 s -> 3.0 s,
-2-core Xeon). `JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` in the environment is left
+compiled some twenty small programs (DESIGN.md, "Start-up").
+`JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS` in the environment is left
 alone. The folder is not size-capped (JAX's cap needs the `filelock` package); it can be
 deleted at any time. Programs that call back to Python (run-time checks of
 traced values) are never cached.
 
 JAX's cache is keyed by the lowered program, so a repeated run still traces and lowers
-it (about 1 s of a repeated `seajax tune --preset paper`). `stored_program` keeps, in
+it. `stored_program` keeps, in
 the subfolder `seajax-programs/` of the cache in use, the exported program
 (`jax.export`, StableHLO in its stable serialised form, no pickle) of a command's
 computation, keyed by what the command computes (its options and configuration) and by
 what could change the program (seajax's own source files, the JAX and jaxlib versions,
 `XLA_FLAGS`, float64, the backend and its device count). A repeated run deserialises it
-instead of tracing (1 ms against 1 s) and JAX's cache supplies the compiled code. A
+instead of tracing and JAX's cache supplies the compiled code (JAX keys that by the
+compiler's options too, so `jax_disable_most_optimizations` needs no key here). A
 stored file that cannot be read or used is replaced, never an error; a program that
 calls back to Python is compiled and not stored (JAX cannot serialise it).
 """

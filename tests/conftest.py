@@ -32,10 +32,9 @@ os.environ.setdefault("SEAJAX_FAST_COMPILE", "1")
 # For the same reason the suite compiles with JAX's `jax_disable_most_optimizations`
 # (LLVM without its optimisation passes): backend compilation about halves, the full run
 # from about 20 to about 13 minutes on 2 cores (DESIGN.md, "Compilation"). The programs
-# give the default's results to rounding (test_xla_hazard.py). Marked `xla_default`, and
-# run with XLA's default optimisation as users run it: a test that compares two compiled
-# programs bit for bit, and the few whose programs run longer than they compile.
-# JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the whole suite so.
+# give the default's results to rounding (test_xla_hazard.py); a test that compares two
+# compiled programs bit for bit is marked `xla_default` and runs with XLA's default
+# optimisation, as users run it. JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the whole suite so.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"

@@ -64,7 +64,6 @@ def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
 
 
 @pytest.mark.slow
-@pytest.mark.xla_default  # its training runs longer than it compiles
 def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
     """`seajax identify` with every family and the two-tank structure of the neural state
     space, under the benchmark's protocol (fit on the first 700 samples, score in free run

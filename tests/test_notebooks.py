@@ -10,8 +10,6 @@ from nbclient import NotebookClient
 pytestmark = pytest.mark.slow  # the full suite runs these; the fast tier skips them
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
-# these two train networks for longer than they compile: XLA's default optimisation
-TRAINING = ("04_measured_identification", "06_identified_pipeline")
 
 
 def test_there_are_notebooks():
@@ -19,9 +17,7 @@ def test_there_are_notebooks():
     assert len(names) >= 4, names
 
 
-@pytest.mark.parametrize("path", [
-    pytest.param(p, marks=pytest.mark.xla_default) if p.stem in TRAINING else p
-    for p in NOTEBOOKS], ids=lambda p: p.stem)  # fmt: skip
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs(path, monkeypatch):
     monkeypatch.setenv("SEAJAX_QUICK", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")

@@ -55,6 +55,31 @@ def test_swarms_in_seed_order_equal_single_pso_runs_and_resume(task, tmp_path):
                      swarm_batch=1, chunk=2, checkpoint=folder)  # fmt: skip
 
 
+@pytest.mark.slow
+@pytest.mark.xla_default  # the repair-free and the full program, bit for bit
+@pytest.mark.parametrize("parametrisation", ["paper", "log_diag"])
+def test_a_cheap_first_run_with_a_fallback_equals_the_full_fitness(parametrisation):
+    """The repair-free task first, a group of swarms with a failed evaluation again with
+    the full task: the full task's sweep, bit for bit. In the paper's box no evaluation
+    fails; in the log-diagonal box some do (the repair-free fitness scores them +inf)."""
+    cheap = seajax.pso_lqr_task(parametrisation=parametrisation, linsolve="sweep")
+    full = seajax.pso_lqr_task(parametrisation=parametrisation)
+    opts = PSOOptions(n_particles=20, n_iters=10, vectorized=True)
+    lo, hi = full.bounds
+    seeds = [0, 1, 2, 3]
+    ref = sweep_swarms(full.fitness_batch, lo, hi, seeds=seeds, options=opts, swarm_batch=2)
+    res = sweep_swarms(cheap.fitness_batch, lo, hi, seeds=seeds, options=opts, swarm_batch=2,
+                       fallback=full.fitness_batch)  # fmt: skip
+    np.testing.assert_array_equal(res.best_fitness, ref.best_fitness)
+    np.testing.assert_array_equal(res.best_position, ref.best_position)
+    assert res.n_evaluations == ref.n_evaluations and ref.fallback_batches == 0
+    assert (res.fallback_batches > 0) == (parametrisation == "log_diag"), res.fallback_batches
+    if parametrisation == "log_diag":  # without the fallback the failures show
+        alone = sweep_swarms(cheap.fitness_batch, lo, hi, seeds=seeds, options=opts,
+                             swarm_batch=2)  # fmt: skip
+        assert not np.array_equal(alone.best_fitness, ref.best_fitness)
+
+
 @pytest.mark.parametrize("argv, fragment", [
     (["--swarms", "0"], "--swarms must be >= 1"),
     (["--swarms", "2", "--chunk", "0"], "--chunk must be >= 1"),

@@ -138,9 +138,11 @@ def cmd_sweep(args) -> int:
 
     c, ps = cfg["control"], cfg["pso"]
     n_iters = ps["n_iters"] if args.iters is None else args.iters
-    task = pso_lqr_task(params_from_config(cfg), reference=c["reference"], horizon=c["horizon"],
-                        dt=c["dt"], effort_weight=c["effort_weight"], r_scale=c["r_scale"],
-                        parametrisation="paper")  # fmt: skip
+    def task(linsolve):
+        return pso_lqr_task(params_from_config(cfg), reference=c["reference"],
+                            horizon=c["horizon"], dt=c["dt"], effort_weight=c["effort_weight"],
+                            r_scale=c["r_scale"], parametrisation="paper", linsolve=linsolve)
+
     import jax.numpy as jnp
 
     lo, hi = jnp.asarray(ps["lower"]), jnp.asarray(ps["upper"])
@@ -150,9 +152,12 @@ def cmd_sweep(args) -> int:
     chunk = args.chunk or -(-args.swarms // 8)
     say = print if me == 0 else None
     try:
-        res = sweep_swarms(task.fitness_batch, lo, hi, seeds=range(args.swarms), options=opts,
-                           swarm_batch=args.swarm_batch, chunk=chunk, checkpoint=folder,
-                           run_record={"config": cfg}, progress=say)  # fmt: skip
+        # first without the CARE repair, a group of swarms with a failed evaluation again
+        # with it (as `seajax tune`: the same results, a smaller program; DESIGN.md)
+        res = sweep_swarms(task("sweep").fitness_batch, lo, hi, seeds=range(args.swarms),
+                           options=opts, swarm_batch=args.swarm_batch, chunk=chunk,
+                           checkpoint=folder, run_record={"config": cfg}, progress=say,
+                           fallback=task("auto").fitness_batch)  # fmt: skip
     except ValueError as e:
         raise UsageError(f"{e} (checkpoint folder {folder}: delete it to start afresh)") from None
     bf = [float(v) if np.isfinite(v) else None for v in res.best_fitness]
@@ -163,6 +168,7 @@ def cmd_sweep(args) -> int:
         "n_iters": n_iters, "evaluations": res.n_evaluations,
         "compile_s": round(res.compile_s, 3), "run_s": round(res.run_s, 4),
         "chunks": res.chunks, "resumed_chunks": res.resumed,
+        "fallback_batches": res.fallback_batches,
         "n_processes": n_proc, "n_devices": res.n_devices,
         "total_s_from_start": round(time.perf_counter() - t_start, 3),
     }  # fmt: skip

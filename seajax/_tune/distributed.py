@@ -89,7 +89,8 @@ class SwarmSweep(eqx.Module):
     `best_position` `(S, n_dims)` (NumPy arrays), `n_evaluations` (all swarms),
     `compile_s`, `run_s` (this call's compute, resumed chunks not counted), `chunks`
     (how many), `resumed` (chunks read back from checkpoints), `n_processes`,
-    `n_devices`."""
+    `n_devices`, `fallback_batches` (groups of swarms computed again with the `fallback`
+    fitness, by all processes, in this call)."""
 
     seeds: np.ndarray
     best_fitness: np.ndarray
@@ -101,6 +102,7 @@ class SwarmSweep(eqx.Module):
     resumed: int
     n_processes: int
     n_devices: int
+    fallback_batches: int = 0
 
 
 def fold_swarms(fitness: Callable) -> Callable:
@@ -143,6 +145,7 @@ def sweep_swarms(
     checkpoint: str | os.PathLike | None = None,
     run_record: dict | None = None,
     progress: Callable[[str], None] | None = None,
+    fallback: Callable | None = None,
 ) -> SwarmSweep:
     """One PSO per seed over all devices of all processes (module doc).
 
@@ -159,6 +162,12 @@ def sweep_swarms(
     `run_record`: what defines the run beyond the PSO options (e.g. the task's
     configuration), stored in every chunk file and compared on resume (a mismatch raises
     `ValueError` naming the field). `progress`: called with a line per chunk.
+    `fallback`: a second fitness, for a cheap first run (the paper task without the CARE
+    repair, then with it): a group of `swarm_batch` swarms in which some evaluation of
+    `fitness` was not finite (`PSOResult.n_failed > 0`) is computed again with
+    `fallback`, compiled on first need. Where `fallback` equals `fitness` on every point
+    `fitness` scores finite, the results are those of a sweep of `fallback` alone, bit
+    for bit (the same programs on the same groups).
     """
     seeds = [int(s) for s in seeds]
     if not seeds or any(s < 0 for s in seeds):
@@ -178,11 +187,14 @@ def sweep_swarms(
     upper = jnp.asarray(upper, jnp.result_type(float))
     d = lower.shape[0]
 
-    f = fold_swarms(fitness) if options.vectorized else fitness
+    def swarms_of(fit):
+        f = fold_swarms(fit) if options.vectorized else fit
 
-    def one(key):
-        r = pso(f, lower, upper, key=key, options=options)
-        return r.best_fitness, r.best_position, r.n_evaluations
+        def one(key):
+            r = pso(f, lower, upper, key=key, options=options)
+            return r.best_fitness, r.best_position, r.n_evaluations, r.n_failed
+
+        return jax.jit(jax.vmap(one))
 
     # rows of a chunk: device k of the global list takes rows [k per_dev, (k+1) per_dev),
     # `swarm_batch` at a time, each batch one call of the same compiled program
@@ -211,14 +223,16 @@ def sweep_swarms(
         if n_proc > 1 else len(done)  # fmt: skip
     done = {c: v for c, v in done.items() if c < n_done}
 
-    batch = jax.jit(jax.vmap(one))
+    def compile_for(batch, dev):
+        return batch.lower(jax.ShapeDtypeStruct(key_shape, jnp.uint32,
+                                                sharding=SingleDeviceSharding(dev))).compile()
+
+    batch = swarms_of(fitness)
     t0 = time.perf_counter()
-    compiled = {
-        k: batch.lower(jax.ShapeDtypeStruct(key_shape, jnp.uint32,
-                                            sharding=SingleDeviceSharding(dev))).compile()
-        for k, dev in mine_devs
-    }  # fmt: skip
+    compiled = {k: compile_for(batch, dev) for k, dev in mine_devs}
     compile_s = time.perf_counter() - t0
+    compiled_fb: dict = {}
+    n_fallback = 0
 
     run_s = 0.0
     for c in range(n_done, n_chunks):
@@ -226,13 +240,22 @@ def sweep_swarms(
         part = part + [part[-1]] * (chunk - len(part))  # padding rows repeat the last seed
         keys = np.stack([np.asarray(jr.PRNGKey(s)) for s in part])
         t0 = time.perf_counter()
-        outs = [
-            compiled[k](jax.device_put(keys[r : r + B], dev))
-            for k, dev in mine_devs
-            for r in range(k * per_dev, (k + 1) * per_dev, B)
-        ]  # dispatched to every local device before any result is waited for
-        outs = jax.block_until_ready(outs)
+        calls = [(k, dev, r) for k, dev in mine_devs
+                 for r in range(k * per_dev, (k + 1) * per_dev, B)]  # fmt: skip
+        outs = [compiled[k](jax.device_put(keys[r : r + B], dev)) for k, dev, r in calls]
+        outs = jax.block_until_ready(outs)  # all dispatched before any result is waited for
         run_s += time.perf_counter() - t0
+        for j, (k, dev, r) in enumerate(calls):
+            if fallback is None or not np.any(np.asarray(outs[j][3]) > 0):
+                continue
+            if k not in compiled_fb:
+                t1 = time.perf_counter()
+                compiled_fb[k] = compile_for(swarms_of(fallback), dev)
+                compile_s += time.perf_counter() - t1
+            t1 = time.perf_counter()
+            outs[j] = jax.block_until_ready(compiled_fb[k](jax.device_put(keys[r : r + B], dev)))
+            run_s += time.perf_counter() - t1
+            n_fallback += 1
         got = {
             name: np.concatenate([np.asarray(o[i]) for o in outs]).astype(like[name].dtype)
             for i, name in enumerate(("best_fitness", "best_position", "n_evaluations"))
@@ -248,7 +271,8 @@ def sweep_swarms(
     # gather every process's rows, in seed order
     total = n_chunks * chunk
     mine = dict(mask=np.zeros(total, bool), best_fitness=np.zeros(total),
-                best_position=np.zeros((total, d)), n_evaluations=np.zeros(total, np.int64))
+                best_position=np.zeros((total, d)), n_evaluations=np.zeros(total, np.int64),
+                fallback=np.asarray([n_fallback], np.int64))  # fmt: skip
     for c, v in done.items():
         at = c * chunk + np.asarray(v["rows"])
         mine["mask"][at] = True
@@ -267,4 +291,5 @@ def sweep_swarms(
         seeds=np.asarray(seeds), best_fitness=bf, best_position=bp,
         n_evaluations=int(ne.sum()), compile_s=compile_s, run_s=run_s, chunks=n_chunks,
         resumed=n_done, n_processes=n_proc, n_devices=n_dev,
+        fallback_batches=int(np.asarray(every["fallback"]).sum()),
     )  # fmt: skip

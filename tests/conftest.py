@@ -45,9 +45,6 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-REDUCED_OPTIMISATION = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in (
-    "1", "true", "yes", "on")
-jax.config.update("jax_disable_most_optimizations", REDUCED_OPTIMISATION)
 _ours = os.environ.get("SEAJAX_TEST_JAX_CACHE")
 if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     # the cache directory above is for the subprocesses only (module doc)
@@ -56,7 +53,11 @@ if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 import pytest  # noqa: E402
 
 import seajax  # noqa: E402, F401
-from seajax._xla import release_compiled_code  # noqa: E402
+from seajax._xla import ON_VALUES, release_compiled_code  # noqa: E402
+from tests.helpers import most_optimizations_disabled  # noqa: E402
+
+REDUCED_OPTIMISATION = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in ON_VALUES
+jax.config.update("jax_disable_most_optimizations", REDUCED_OPTIMISATION)
 
 
 @pytest.fixture(autouse=True)
@@ -67,12 +68,8 @@ def _xla_default_where_marked(request, monkeypatch):
         yield
         return
     monkeypatch.setenv("JAX_DISABLE_MOST_OPTIMIZATIONS", "0")
-    jax.clear_caches()
-    jax.config.update("jax_disable_most_optimizations", False)
-    try:
+    with most_optimizations_disabled(False):
         yield
-    finally:
-        jax.config.update("jax_disable_most_optimizations", True)
 
 
 @pytest.fixture(autouse=True)

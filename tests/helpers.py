@@ -7,10 +7,28 @@ diff. Use these instead of bare `np.allclose` / `jnp.allclose`.
 
 from __future__ import annotations
 
+import contextlib
+
 import jax
 import numpy as np
 
-__all__ = ["assert_close", "assert_rel_close", "assert_trees_equal", "rel_error"]
+__all__ = ["assert_close", "assert_rel_close", "assert_trees_equal", "rel_error",
+           "most_optimizations_disabled"]
+
+
+@contextlib.contextmanager
+def most_optimizations_disabled(disabled: bool):
+    """Inside, programs compile with JAX's `jax_disable_most_optimizations` set to
+    `disabled` (tests/conftest.py); JAX's compiled programs are dropped on entry, since
+    its in-memory caches are not keyed by the setting, and the setting is restored on
+    exit."""
+    before = jax.config.values["jax_disable_most_optimizations"]
+    jax.clear_caches()
+    jax.config.update("jax_disable_most_optimizations", disabled)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", before)
 
 
 def rel_error(actual, desired) -> float:

@@ -215,12 +215,12 @@ def test_reduced_optimisation_of_the_suite_and_xla_default_agree():
     its programs give XLA's default results to rounding, for the PSO fitness (Riccati
     solver and exact cost), an LQR gain and a saturated diffrax closed loop."""
     import equinox as eqx
-    import jax
     import jax.numpy as jnp
     import jax.random as jr
     import numpy as np
 
     import seajax
+    from tests.helpers import most_optimizations_disabled
 
     task = seajax.pso_lqr_task()
     lo, hi = task.bounds
@@ -230,21 +230,15 @@ def test_reduced_optimisation_of_the_suite_and_xla_default_agree():
     ts = jnp.linspace(0.0, 0.3, 301)
 
     def results():
-        jax.clear_caches()
         f = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(task, P)
         ctrl = seajax.sea_lqr(p, jnp.eye(5), jnp.array([[1e-6]]))
         y = seajax.closed_loop(p, ctrl, sc, ts, force_limit=12.0).y
         return [np.asarray(a) for a in (f, ctrl.K, y)]
 
-    before = jax.config.values["jax_disable_most_optimizations"]
-    try:
-        jax.config.update("jax_disable_most_optimizations", True)
+    with most_optimizations_disabled(True):
         reduced = results()
-        jax.config.update("jax_disable_most_optimizations", False)
+    with most_optimizations_disabled(False):
         default = results()
-    finally:
-        jax.config.update("jax_disable_most_optimizations", before)
-        jax.clear_caches()
     f_r, f_d = reduced[0], default[0]
     assert np.array_equal(np.isfinite(f_r), np.isfinite(f_d)) and np.isfinite(f_d).sum() > 10
     ok = np.isfinite(f_d)

@@ -138,10 +138,12 @@ def cmd_sweep(args) -> int:
 
     c, ps = cfg["control"], cfg["pso"]
     n_iters = ps["n_iters"] if args.iters is None else args.iters
+    params = params_from_config(cfg)
+
     def task(linsolve):
-        return pso_lqr_task(params_from_config(cfg), reference=c["reference"],
-                            horizon=c["horizon"], dt=c["dt"], effort_weight=c["effort_weight"],
-                            r_scale=c["r_scale"], parametrisation="paper", linsolve=linsolve)
+        return pso_lqr_task(params, reference=c["reference"], horizon=c["horizon"], dt=c["dt"],
+                            effort_weight=c["effort_weight"], r_scale=c["r_scale"],
+                            parametrisation="paper", linsolve=linsolve)
 
     import jax.numpy as jnp
 

@@ -231,6 +231,7 @@ def sweep_swarms(
     t0 = time.perf_counter()
     compiled = {k: compile_for(batch, dev) for k, dev in mine_devs}
     compile_s = time.perf_counter() - t0
+    batch_fb = None if fallback is None else swarms_of(fallback)  # compiled on first need
     compiled_fb: dict = {}
     n_fallback = 0
 
@@ -245,17 +246,22 @@ def sweep_swarms(
         outs = [compiled[k](jax.device_put(keys[r : r + B], dev)) for k, dev, r in calls]
         outs = jax.block_until_ready(outs)  # all dispatched before any result is waited for
         run_s += time.perf_counter() - t0
-        for j, (k, dev, r) in enumerate(calls):
-            if fallback is None or not np.any(np.asarray(outs[j][3]) > 0):
-                continue
-            if k not in compiled_fb:
-                t1 = time.perf_counter()
-                compiled_fb[k] = compile_for(swarms_of(fallback), dev)
-                compile_s += time.perf_counter() - t1
+        # the groups with a failed evaluation, again with `fallback`
+        again = [] if batch_fb is None else \
+            [j for j, o in enumerate(outs) if np.any(np.asarray(o[3]) > 0)]  # fmt: skip
+        if again:
             t1 = time.perf_counter()
-            outs[j] = jax.block_until_ready(compiled_fb[k](jax.device_put(keys[r : r + B], dev)))
+            for k, dev, _ in (calls[j] for j in again):
+                if k not in compiled_fb:
+                    compiled_fb[k] = compile_for(batch_fb, dev)
+            compile_s += time.perf_counter() - t1
+            t1 = time.perf_counter()
+            for j in again:
+                k, dev, r = calls[j]
+                outs[j] = compiled_fb[k](jax.device_put(keys[r : r + B], dev))
+            outs = jax.block_until_ready(outs)  # dispatched before any is waited for
             run_s += time.perf_counter() - t1
-            n_fallback += 1
+            n_fallback += len(again)
         got = {
             name: np.concatenate([np.asarray(o[i]) for o in outs]).astype(like[name].dtype)
             for i, name in enumerate(("best_fitness", "best_position", "n_evaluations"))

@@ -69,10 +69,17 @@ def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
     space, under the benchmark's protocol (fit on the first 700 samples, score in free run
     on the other 324 as a separate record): the best family within 0.30 V, every family
     within 1 V (measured at seed 0: nss 0.284 V, NARX 0.584 V, ARMAX 0.922 V, ARX 0.927 V,
-    ss 0.947 V)."""
-    import json
+    ss 0.947 V).
 
-    from seajax import cli
+    The command runs as a user runs it: its own process, compiled with XLA's default
+    optimisation, not the suite's reduced one (tests/conftest.py). Network training is
+    chaotic in the rounding (one nss start stops after 110 epochs at the default and after
+    230 at the reduced level), so only this scores what users get; and its programs run
+    far longer than they compile (the six nss fits: 31 s against 84 s)."""
+    import json
+    import os
+    import subprocess
+    import sys
 
     d = ident.load_cascaded_tanks()
     u, y = np.asarray(d.u, dtype=float)[:, 0], np.asarray(d.y, dtype=float)[:, 0]
@@ -80,11 +87,15 @@ def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
         rows = [f"{a!r},{b!r}" for a, b in zip(u[sl].tolist(), y[sl].tolist())]
         (tmp_path / f"{name}.csv").write_text("u,y\n" + "\n".join(rows) + "\n")
     out = tmp_path / "s.json"
-    rc = cli.main(["identify", str(tmp_path / "est.csv"), "--validate",
-                   str(tmp_path / "val.csv"), "--inputs", "u", "--outputs", "y", "--ts",
-                   str(d.dt), "--model", "ss,arx,armax,nn,nss", "--nss-structure", "cascade",
-                   "--json", str(out)])  # fmt: skip
-    assert rc == 0
+    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="0")
+    run = subprocess.run(
+        [sys.executable, "-m", "seajax.cli", "identify", str(tmp_path / "est.csv"),
+         "--validate", str(tmp_path / "val.csv"), "--inputs", "u", "--outputs", "y", "--ts",
+         str(d.dt), "--model", "ss,arx,armax,nn,nss", "--nss-structure", "cascade",
+         "--json", str(out)],
+        capture_output=True, text=True, timeout=600, env=env,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
     s = json.loads(out.read_text())
     fams = ("ss", "arx", "armax", "nn", "nss")
     rmse = {f: s[f]["free-run"]["outputs"]["y"]["rmse"] for f in fams}

@@ -118,8 +118,7 @@ import seajax, jax, jax.numpy as jnp, jax.random as jr
 jax.config.update("jax_enable_x64", True)
 task = seajax.pso_lqr_task()
 X = jr.uniform(jr.PRNGKey(2), (10_000, 2), minval=1.0, maxval=100.0)
-f = jax.jit(lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True,
-                                             batch_size=%d))
+f = jax.jit(lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True))
 jax.block_until_ready(f(X))
 ts = []
 for _ in range(3):
@@ -127,13 +126,14 @@ for _ in range(3):
 assert len(jax.devices()) == %d and bool(jnp.all(jnp.isfinite(out)))
 print("THROUGHPUT", min(ts))
 """
-# designs per chunk and device: the task's CARE loop small enough for XLA-CPU to run it as
-# one call (`lqr_batched`'s default chunks; DESIGN.md, chunks of the batched CARE)
+# `evaluate_points`' default chunks; inside each the task's fitness takes chunks of at most
+# `designs_per_chunk(5)` designs, small enough for XLA-CPU to run the CARE loop as one call
+# (`LQRTask.fitness_batch`; DESIGN.md, chunks of the batched CARE)
 BATCH = designs_per_chunk(5)
 
 
 def _throughput_subprocess(n_devices):
-    code = THROUGHPUT % (n_devices, BATCH, n_devices)
+    code = THROUGHPUT % (n_devices, n_devices)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True
     )
@@ -144,7 +144,7 @@ def _throughput_subprocess(n_devices):
 def test_bench_fitness_throughput_10k(benchmark, task, peers):
     X = jr.uniform(jr.PRNGKey(2), (10_000, 2), minval=1.0, maxval=100.0)
     f = jax.jit(
-        lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True, batch_size=BATCH)
+        lambda X: seajax.evaluate_points(task.fitness_batch, X, vectorized=True)
     )
     t0 = time.perf_counter()
     jax.block_until_ready(f(X))
@@ -167,7 +167,7 @@ def test_bench_fitness_throughput_10k(benchmark, task, peers):
         notes=(
             f"one XLA CPU device: {per_s:,.0f} evaluations/s; split over two host devices "
             f"(shard_map, subprocess): {t_two * 1e3:.0f} ms, {X.shape[0] / t_two:,.0f} "
-            f"evaluations/s; chunks of {BATCH}"
+            f"evaluations/s; evaluate_points' default chunks, the task's chunks of {BATCH}"
         ),
     )
     assert bool(jnp.all(jnp.isfinite(out)))

@@ -184,3 +184,30 @@ def test_errors(task):
         task.fitness_batch(jnp.ones((3, 6)))
     with pytest.raises(ValueError, match=r"`x_max` must have shape \(5,\)"):
         seajax.bryson_log_weights(task, x_max=jnp.ones(4))
+
+
+@pytest.mark.slow
+@pytest.mark.xla_default  # two programs (chunked and whole), bit for bit
+@pytest.mark.parametrize("parametrisation", ["paper", "log_diag"])
+def test_a_large_swarm_is_scored_in_chunks_with_the_same_values(task, parametrisation):
+    """More designs than `designs_per_chunk` are scored in the fewest equal chunks of at
+    most that many (`lqr_batched`'s rule; 200 five-state designs: three of 67, the last
+    padded), each design bit for bit as in one whole batch (at XLA's default
+    optimisation; the suite's reduced one differs in the last bits, up to 1e-6 relative
+    for badly scaled log-diagonal weights)."""
+    from seajax._control.riccati.batched import designs_per_chunk
+
+    t = task.with_parametrisation(parametrisation)
+    lo, hi = t.bounds
+    P = jr.uniform(jr.PRNGKey(7), (200, t.n_dims), minval=lo, maxval=hi)
+    assert designs_per_chunk(t.A.shape[0]) == 81
+    jx = jax.make_jaxpr(t.fitness_batch)(P)
+    maps = [e for e in jx.jaxpr.eqns if e.primitive.name == "scan"]
+    assert [e.params["length"] for e in maps] == [3], maps  # 3 chunks of 67
+    chunked = np.asarray(eqx.filter_jit(lambda t, P: t.fitness_batch(P))(t, P))
+    whole = np.asarray(eqx.filter_jit(lambda t, P: t._fitness_of(P))(t, P))  # one batch of 200
+    assert np.array_equal(np.isfinite(chunked), np.isfinite(whole))
+    assert np.isfinite(chunked).mean() > 0.9
+    np.testing.assert_array_equal(chunked, whole)
+    small = jax.make_jaxpr(t.fitness_batch)(P[:81])  # up to 81 designs: one batch
+    assert not [e for e in small.jaxpr.eqns if e.primitive.name == "scan"]

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._control.batched import chunk_size
 from .._control.closed_loop import ForearmLoad, Scenario, StateFeedback, StepReference, closed_loop
 from .._control.exact_cost import exact_cost, exact_cost_batched
 from .._control.exo import ExoSignal, sine_signal, step_signal
@@ -40,6 +41,7 @@ from .._linalg.solve import check_linsolve
 from .._params import SEAParams
 from .._plant.linear import linear_model
 from .._precision import warn_if_float32
+from .swarm import evaluate_swarm
 
 __all__ = ["LQRTask", "linear_task", "PARAMETRISATIONS", "bryson_log_weights"]
 
@@ -158,7 +160,19 @@ class LQRTask(eqx.Module):
         `seajax.care_batched` solution is not `ok`, with the meaning of `fitness`'s
         `seajax.lqr(...).ok`; finite values agree with `fitness` to about 1e-5 relative
         (the sweep's gain is not Newton-polished).
+
+        A swarm of more than `designs_per_chunk` designs is evaluated in the fewest equal
+        chunks of at most that many, none under `FENCED_FROM` (`lax.map`; the rule of
+        `lqr_batched(batch_size="auto")`): chunks that small keep the CARE's loop one call
+        on XLA-CPU, 1.5x faster for 10,000 designs on one device (DESIGN.md). Swarms up to
+        that size are one batch, as before; a design's value does not depend on its chunk
+        (the sign iteration freezes converged designs), to rounding.
         """
+        P = self._particles(P)
+        chunk = chunk_size(P.shape[0], "auto", self.A.shape[0], P.dtype)
+        return evaluate_swarm(self._fitness_of, P, vectorized=True, batch_size=chunk)
+
+    def _fitness_of(self, P):
         sol = self.gains_batch(P)
         m = self.B_u.shape[1]
         J = exact_cost_batched(
@@ -167,12 +181,16 @@ class LQRTask(eqx.Module):
         )  # fmt: skip
         return jnp.where(sol.ok & jnp.isfinite(J), J, jnp.inf)
 
-    def gains_batch(self, P: Float[Array, "particles n_dims"]):
-        """The LQI designs of a swarm at once: `seajax.care_batched`'s `RiccatiSolution`
-        (`K` `(particles, m, n)`, `ok`), no residual refinement (the fitness's route)."""
+    def _particles(self, P):
         P = jnp.asarray(P, self.A.dtype)
         if P.ndim != 2 or P.shape[1] != self.n_dims:
             raise ValueError(f"`P` must have shape (n_particles, {self.n_dims}); got {P.shape}")
+        return P
+
+    def gains_batch(self, P: Float[Array, "particles n_dims"]):
+        """The LQI designs of a swarm at once: `seajax.care_batched`'s `RiccatiSolution`
+        (`K` `(particles, m, n)`, `ok`), no residual refinement (the fitness's route)."""
+        P = self._particles(P)
         n, m = self.B_u.shape
         if self.parametrisation == "paper":
             Q = P[:, 0, None, None] * jnp.eye(n, dtype=P.dtype)

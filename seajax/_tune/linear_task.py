@@ -164,9 +164,9 @@ class LQRTask(eqx.Module):
         A swarm of more than `designs_per_chunk` designs is evaluated in the fewest equal
         chunks of at most that many, none under `FENCED_FROM` (`lax.map`; the rule of
         `lqr_batched(batch_size="auto")`): chunks that small keep the CARE's loop one call
-        on XLA-CPU, 1.5x faster for 10,000 designs on one device (DESIGN.md). Swarms up to
-        that size are one batch, as before; a design's value does not depend on its chunk
-        (the sign iteration freezes converged designs), to rounding.
+        on XLA-CPU (measurements: DESIGN.md). Swarms up to that size are one batch; a
+        design's value does not depend on its chunk (the sign iteration freezes converged
+        designs), to rounding.
         """
         P = self._particles(P)
         chunk = chunk_size(P.shape[0], "auto", self.A.shape[0], P.dtype)

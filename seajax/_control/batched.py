@@ -89,9 +89,8 @@ def lqr_batched(
     `batch_size`: designs per chunk and device; `"auto"` (default) the fewest equal
     chunks of at most `designs_per_chunk(n_s)` designs (81 for five states in float64),
     whose sign iteration XLA's CPU backend runs as one call (`seajax._linalg.config.
-    SMALL_LOOP_BYTES`; on 2 cores 10,000 five-state designs took about half the time of
-    chunks of 512: DESIGN.md), and none under `config.FENCED_FROM` designs (a batch of
-    100 is one chunk); `None`: all at once. `mesh`: a 1-D
+    SMALL_LOOP_BYTES`; measurements: DESIGN.md), and none under `config.FENCED_FROM`
+    designs (a batch of 100 is one chunk); `None`: all at once. `mesh`: a 1-D
     `jax.sharding.Mesh` to split the batch over (default: all devices when there are
     several). Results do not depend on the chunking or sharding (each design's sign
     iteration is frozen once it converges), except that chunks of fewer than

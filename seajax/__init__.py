@@ -1,8 +1,9 @@
 """seajax: differentiable simulation, identification and LQR tuning of series elastic actuators.
 
 Importing seajax first sets the XLA flag that keeps batched LAPACK calls from deadlocking
-on small CPUs with jaxlib 0.10 (see `seajax/_xla.py`), and, with `SEAJAX_FAST_COMPILE=1`,
-the one that makes XLA compile faster. seajax does not switch JAX to
+on small CPUs with jaxlib 0.10 (see `seajax/_xla.py`), the one that runs XLA's matrix
+products on one thread (`SEAJAX_SERIAL_DOTS=0` keeps XLA's default), and, with
+`SEAJAX_FAST_COMPILE=1`, the one that makes XLA compile faster. seajax does not switch JAX to
 float64 by itself: entry points (the CLI, notebooks, tests) call
 `jax.config.update("jax_enable_x64", True)`; all numbers in the docs are float64.
 It turns JAX's persistent compilation cache on in a per-user folder unless the program
@@ -12,11 +13,13 @@ it off).
 
 from ._xla import ensure_fast_compile_flags as _ensure_fast_compile_flags
 from ._xla import ensure_safe_xla_flags as _ensure_safe_xla_flags
+from ._xla import ensure_serial_dots_flag as _ensure_serial_dots_flag
 from ._xla import release_compiled_code as release_compiled_code
 from ._cache import compilation_cache_dir as compilation_cache_dir
 from ._cache import configure_compilation_cache as configure_compilation_cache
 
 _ensure_safe_xla_flags()
+_ensure_serial_dots_flag()
 _ensure_fast_compile_flags()
 configure_compilation_cache()  # JAX's persistent cache in a per-user folder (`_cache.py`)
 

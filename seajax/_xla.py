@@ -31,6 +31,17 @@ The command line asks for them for its compile-bound commands on the linear mode
 (`seajax tune` without `--plant stepper` or `--model`, `seajax sweep`), and the test
 suite for itself (`tests/conftest.py`); `SEAJAX_FAST_COMPILE=0` keeps XLA's default there.
 
+A setting for run speed, on by default: XLA's CPU backend hands every matrix product
+(`dot`) to Eigen's thread pool. seajax's products are small (a swarm's batch of 5x5 to
+10x10 matrices), and handing each to the pool and back costs more than the product:
+`--xla_cpu_multi_thread_eigen=false` runs them on the thread that runs the program. The
+paper's PSO task (10 particles x 1000 iterations, whose batch is below the size from which
+`seajax._linalg.batched.bmm` fences its products instead of calling `dot`) ran 15-25 %
+faster, the other workloads measured within noise (DESIGN.md, "Matrix products on one
+thread"). Results agree to rounding (tested). `import seajax` adds the flag (`SERIAL_DOTS_FLAG`)
+under the same three conditions as the one above (known jaxlib `SERIAL_DOTS_JAXLIB`);
+`SEAJAX_SERIAL_DOTS=0` keeps XLA's default.
+
 A second hazard, of long processes: every program XLA's CPU backend compiles keeps its
 machine code in memory mappings of its own (a few hundred for a program with a dozen
 matrix products), for as long as JAX's caches hold the program. Linux caps the mappings
@@ -102,18 +113,30 @@ def _jaxlib_version() -> str | None:
         return None
 
 
+def _optional_flag_wanted(flag, switch, known, environ, jaxlib_version, default) -> bool:
+    """Whether an optional flag of seajax goes into `XLA_FLAGS` (module doc): the variable
+    `switch` if set, else `default`; not if `XLA_FLAGS` names the flag; only on a jaxlib
+    whose version starts with one of `known`."""
+    environ = os.environ if environ is None else environ
+    asked = environ.get(switch)
+    if not (default if asked is None else asked.strip().lower() in ON_VALUES):
+        return False
+    if flag.split("=")[0] in environ.get("XLA_FLAGS", ""):
+        return False  # the user decided, either way
+    version = _jaxlib_version() if jaxlib_version is None else jaxlib_version
+    return version is not None and version.startswith(known)
+
+
+def _add_flag(flag: str) -> None:
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+
+
 def fast_compile_wanted(environ=None, jaxlib_version: str | None = None, *,
                         default: bool = False) -> bool:  # fmt: skip
     """Whether `ensure_fast_compile_flags` would add `FAST_COMPILE_FLAG` (module doc):
     `SEAJAX_FAST_COMPILE` if set, else `default`, on a jaxlib known to have the flag."""
-    environ = os.environ if environ is None else environ
-    asked = environ.get("SEAJAX_FAST_COMPILE")
-    if not (default if asked is None else asked.strip().lower() in ON_VALUES):
-        return False
-    if FAST_COMPILE_FLAG.split("=")[0] in environ.get("XLA_FLAGS", ""):
-        return False  # the user decided, either way
-    version = _jaxlib_version() if jaxlib_version is None else jaxlib_version
-    return version is not None and version.startswith(FAST_COMPILE_JAXLIB)
+    return _optional_flag_wanted(FAST_COMPILE_FLAG, "SEAJAX_FAST_COMPILE", FAST_COMPILE_JAXLIB,
+                                 environ, jaxlib_version, default)  # fmt: skip
 
 
 def ensure_fast_compile_flags(*, default: bool = False) -> bool:
@@ -124,7 +147,27 @@ def ensure_fast_compile_flags(*, default: bool = False) -> bool:
     """
     if _backend_started() or not fast_compile_wanted(default=default):
         return False
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + FAST_COMPILE_FLAG).strip()
+    _add_flag(FAST_COMPILE_FLAG)
+    return True
+
+
+SERIAL_DOTS_FLAG = "--xla_cpu_multi_thread_eigen=false"
+SERIAL_DOTS_JAXLIB = ("0.10.",)  # jaxlib releases it was measured on (prefixes)
+
+
+def serial_dots_wanted(environ=None, jaxlib_version: str | None = None) -> bool:
+    """Whether `ensure_serial_dots_flag` would add `SERIAL_DOTS_FLAG` (module doc):
+    unless `SEAJAX_SERIAL_DOTS` turns it off or `XLA_FLAGS` names it, on a known jaxlib."""
+    return _optional_flag_wanted(SERIAL_DOTS_FLAG, "SEAJAX_SERIAL_DOTS", SERIAL_DOTS_JAXLIB,
+                                 environ, jaxlib_version, True)  # fmt: skip
+
+
+def ensure_serial_dots_flag() -> bool:
+    """Add `SERIAL_DOTS_FLAG` to `XLA_FLAGS` where `serial_dots_wanted()` and JAX's backend
+    has not started yet (module doc). **Returns:** `True` if it was added."""
+    if _backend_started() or not serial_dots_wanted():
+        return False
+    _add_flag(SERIAL_DOTS_FLAG)
     return True
 
 

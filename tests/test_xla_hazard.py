@@ -153,6 +153,30 @@ def test_fast_compile_flag_is_not_added_once_the_backend_runs(monkeypatch):
     assert FAST_COMPILE_FLAG not in os.environ["XLA_FLAGS"]
 
 
+def test_serial_dots_flag_by_default_where_known():
+    from seajax._xla import SERIAL_DOTS_FLAG, serial_dots_wanted
+
+    name = SERIAL_DOTS_FLAG.split("=")[0]
+    assert serial_dots_wanted({}, "0.10.2")  # on by default
+    for off in ("0", "off", "no"):
+        assert not serial_dots_wanted({"SEAJAX_SERIAL_DOTS": off}, "0.10.2")
+    assert serial_dots_wanted({"SEAJAX_SERIAL_DOTS": "1"}, "0.10.2")
+    assert not serial_dots_wanted({"XLA_FLAGS": f"{name}=true"}, "0.10.2")  # the user's
+    assert not serial_dots_wanted({}, "0.11.0")  # XLA aborts on a flag it does not know
+
+
+def test_serial_dots_flag_is_not_added_once_the_backend_runs(monkeypatch):
+    import jax.numpy as jnp
+
+    from seajax._xla import SERIAL_DOTS_FLAG, ensure_serial_dots_flag
+
+    jnp.zeros(1).block_until_ready()  # the backend is running in this process
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.delenv("SEAJAX_SERIAL_DOTS", raising=False)
+    assert ensure_serial_dots_flag() is False
+    assert SERIAL_DOTS_FLAG not in os.environ["XLA_FLAGS"]
+
+
 def test_the_command_line_compiles_fast_for_its_compile_bound_commands():
     from seajax.cli import _compile_bound, build_parser
 
@@ -169,7 +193,8 @@ import os, sys
 import seajax
 import equinox as eqx, jax, jax.numpy as jnp, jax.random as jr, numpy as np
 jax.config.update("jax_enable_x64", True)
-print(seajax._xla.FAST_COMPILE_FLAG in os.environ["XLA_FLAGS"])
+print(seajax._xla.FAST_COMPILE_FLAG in os.environ["XLA_FLAGS"],
+      seajax._xla.SERIAL_DOTS_FLAG in os.environ["XLA_FLAGS"])
 task = seajax.pso_lqr_task(); lo, hi = task.bounds
 P = jr.uniform(jr.PRNGKey(3), (32, lo.shape[0]), minval=lo, maxval=hi)
 f = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(task, P)
@@ -181,32 +206,39 @@ np.save(sys.argv[1], np.concatenate([np.asarray(f), np.asarray(K).ravel()]))
 
 @pytest.mark.slow
 @pytest.mark.xla_default  # its subprocesses compare against XLA's default
-def test_fast_compile_flag_and_xla_default_agree(tmp_path):
-    """The older fusion emitters (`SEAJAX_FAST_COMPILE=1`) and XLA's default give the same
-    PSO fitness and LQR gain to rounding; on a jaxlib not known to have the flag, asking
-    for it passes nothing to XLA (which would abort)."""
+def test_seajax_flags_and_xla_default_agree(tmp_path):
+    """The older fusion emitters (`SEAJAX_FAST_COMPILE=1`), seajax's default (products on
+    one thread) and XLA's own default give the same PSO fitness and LQR gain to rounding;
+    on a jaxlib not known to have a flag, asking for it passes nothing to XLA (which would
+    abort)."""
     import numpy as np
 
-    from seajax._xla import fast_compile_wanted
+    from seajax._xla import fast_compile_wanted, serial_dots_wanted
 
-    known = fast_compile_wanted({"SEAJAX_FAST_COMPILE": "1"})
-    ours = ("XLA_FLAGS", "SEAJAX_FAST_COMPILE")
+    fast_known = fast_compile_wanted({"SEAJAX_FAST_COMPILE": "1"})
+    serial_known = serial_dots_wanted({})
+    ours = ("XLA_FLAGS", "SEAJAX_FAST_COMPILE", "SEAJAX_SERIAL_DOTS")
     base = {k: v for k, v in os.environ.items() if k not in ours}
     base["SEAJAX_CACHE_DIR"] = "off"
     base.pop("JAX_COMPILATION_CACHE_DIR", None)
+    runs = {"fast": ({"SEAJAX_FAST_COMPILE": "1"}, (fast_known, serial_known)),
+            "seajax": ({}, (False, serial_known)),
+            "xla": ({"SEAJAX_SERIAL_DOTS": "0"}, (False, False))}  # fmt: skip
     outs = {}
-    for name, extra in (("fast", {"SEAJAX_FAST_COMPILE": "1"}), ("default", {})):
+    for name, (extra, flags) in runs.items():
         path = tmp_path / f"{name}.npy"
         out = subprocess.run([sys.executable, "-c", AGREE_SCRIPT, str(path)],
                              env={**base, **extra}, capture_output=True, text=True, timeout=300)
         assert out.returncode == 0, out.stderr[-2000:]
-        assert out.stdout.split()[0] == str(name == "fast" and known)
+        assert out.stdout.split()[:2] == [str(f) for f in flags], (name, out.stdout)
         outs[name] = np.load(path)
-    fast, default = outs["fast"], outs["default"]
-    assert np.array_equal(np.isfinite(fast), np.isfinite(default))
-    finite = np.isfinite(fast)
+    default = outs["xla"]
+    finite = np.isfinite(default)
     assert finite.sum() > 10
-    np.testing.assert_allclose(fast[finite], default[finite], rtol=1e-9, atol=0)
+    for name in ("fast", "seajax"):
+        assert np.array_equal(np.isfinite(outs[name]), finite), name
+        np.testing.assert_allclose(outs[name][finite], default[finite], rtol=1e-9, atol=0,
+                                   err_msg=name)
 
 
 @pytest.mark.slow

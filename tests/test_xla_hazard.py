@@ -276,5 +276,8 @@ def test_reduced_optimisation_of_the_suite_and_xla_default_agree():
     ok = np.isfinite(f_d)
     np.testing.assert_allclose(f_r[ok], f_d[ok], rtol=1e-9, atol=0)
     np.testing.assert_allclose(reduced[1], default[1], rtol=1e-9, atol=0)
+    # the adaptive closed loop to its solver's tolerance (`closed_loop`'s rtol 1e-8): its
+    # step controller accepts or rejects steps on error estimates that rounding moves
+    # (measured: 7.9e-10 of a peak 0.39 with XLA's products on one thread)
     scale = np.max(np.abs(default[2]))
-    np.testing.assert_allclose(reduced[2], default[2], rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(reduced[2], default[2], rtol=0, atol=1e-8 * scale)

@@ -2,7 +2,8 @@
 
     python benchmarks/run.py [--out benchmarks/RESULTS.md] [-k EXPR]
 
-Runs `pytest benchmarks/ --benchmark-enable --benchmark-json=...`, then writes a Markdown
+Runs `pytest --benchmark-enable --benchmark-json=...` on each `benchmarks/bench_*.py` in a
+process of its own (one after another), then writes a Markdown
 table: one row per benchmark with its time, the peer it is compared with, the ratio
 (peer time / seajax time, measured in the same run), compile time, device and dtype.
 """
@@ -32,7 +33,8 @@ def table(data: dict, load_before=None, load_after=None) -> str:
         f"{os.cpu_count()} cores, Python {mi.get('python_version', platform.python_version())}. "
         f"Date: {data.get('datetime', '')}.",
         "Ratio = peer time / seajax time, both measured in the same run; compile time is "
-        "reported apart from run time. Peers run in fresh interpreters without JAX, at their "
+        "reported apart from run time. Each benchmark file runs in a fresh interpreter of its "
+        "own; peers run in fresh interpreters without JAX, at their "
         "fastest BLAS threading; how each peer was measured (BLAS library, kernel, threads, "
         "environment overrides, load average) is listed under the table.",
         "",
@@ -71,25 +73,44 @@ def table(data: dict, load_before=None, load_after=None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _run_files(k: str | None) -> tuple[dict | None, int]:
+    """Each benchmark file in a pytest process of its own, one after another; the records
+    merged in file order. A fresh interpreter per file keeps what one file leaves behind
+    (compiled programs, memory, thread pools) out of the next file's timings: the PSO task
+    ran 8 % slower after the LQR and plant benchmarks in the same process (DESIGN.md)."""
+    merged, rc = None, 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, f in enumerate(sorted(HERE.glob("bench_*.py"))):
+            js = Path(tmp) / f"{i}.json"
+            cmd = [sys.executable, "-m", "pytest", str(f), "--benchmark-enable",
+                   "--benchmark-only", f"--benchmark-json={js}", "-q", "-p",
+                   "no:cacheprovider", "-n", "0", "-o", "python_files=bench_*.py"]
+            if k:
+                cmd += ["-k", k]
+            code = subprocess.call(cmd, cwd=HERE.parent)
+            if code not in (0, 5):  # 5: no benchmark of this file selected by `-k`
+                rc = rc or code
+            if not js.exists() or not js.read_text().strip():
+                continue
+            data = json.loads(js.read_text())
+            if merged is None:
+                merged = data
+            else:
+                merged["benchmarks"] += data.get("benchmarks", [])
+    return merged, rc
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(HERE / "RESULTS.md"))
     ap.add_argument("-k", default=None, help="pytest -k expression to select benchmarks")
     args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        js = Path(tmp) / "bench.json"
-        cmd = [sys.executable, "-m", "pytest", str(HERE), "--benchmark-enable",
-               "--benchmark-only", f"--benchmark-json={js}", "-q", "-p", "no:cacheprovider",
-               "-n", "0", "-o", "python_files=bench_*.py"]
-        if args.k:
-            cmd += ["-k", args.k]
-        load_before = os.getloadavg()
-        rc = subprocess.call(cmd, cwd=HERE.parent)
-        load_after = os.getloadavg()
-        if not js.exists() or not js.read_text().strip():
-            print("no benchmark results were written", file=sys.stderr)
-            return rc or 1
-        data = json.loads(js.read_text())
+    load_before = os.getloadavg()
+    data, rc = _run_files(args.k)
+    load_after = os.getloadavg()
+    if data is None:
+        print("no benchmark results were written", file=sys.stderr)
+        return rc or 1
     out = Path(args.out)
     tmp_out = out.with_suffix(".tmp")
     tmp_out.write_text(table(data, load_before, load_after))

@@ -35,12 +35,14 @@ A setting for run speed, on by default: XLA's CPU backend hands every matrix pro
 (`dot`) to Eigen's thread pool. seajax's products are small (a swarm's batch of 5x5 to
 10x10 matrices), and handing each to the pool and back costs more than the product:
 `--xla_cpu_multi_thread_eigen=false` runs them on the thread that runs the program. The
-paper's PSO task (10 particles x 1000 iterations, whose batch is below the size from which
-`seajax._linalg.batched.bmm` fences its products instead of calling `dot`) ran 15-25 %
-faster, the other workloads measured within noise (DESIGN.md, "Matrix products on one
-thread"). Results agree to rounding (tested). `import seajax` adds the flag (`SERIAL_DOTS_FLAG`)
-under the same three conditions as the one above (known jaxlib `SERIAL_DOTS_JAXLIB`);
-`SEAJAX_SERIAL_DOTS=0` keeps XLA's default.
+paper's PSO task (10 particles, a batch below the size from which
+`seajax._linalg.batched.bmm` fences its products instead of calling `dot`) ran about a
+fifth faster, the other workloads measured within noise (DESIGN.md, "Speed on a CPU":
+matrix products on one thread). Results agree to rounding (tested). `import seajax`
+adds the flag (`SERIAL_DOTS_FLAG`) under the same three conditions as the one above
+(known jaxlib: `SERIAL_DOTS_JAXLIB`); `SEAJAX_SERIAL_DOTS=0` keeps XLA's default. The
+flag holds for the whole process: a program that also multiplies large matrices of its
+own may want XLA's default.
 
 A second hazard, of long processes: every program XLA's CPU backend compiles keeps its
 machine code in memory mappings of its own (a few hundred for a program with a dozen

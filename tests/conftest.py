@@ -3,14 +3,14 @@
 seajax sets the flag itself on import (see `seajax/_xla.py`); it is set here too so that
 tests that import JAX before seajax are covered.
 
-One JAX compilation cache for the whole run, empty at its start, for the notebooks and
-command lines the tests start in subprocesses: they share compiled programs (the same PSO
-task, pipeline and solvers are compiled in many of them) instead of compiling each again.
-The test processes themselves (pytest and its xdist workers) do not write to it. (With
-jaxlib 0.10.2 workers crashed inside the compiler, in a cache write among other places;
-the cause was the kernel's cap on memory mappings, which the fixture at the end of this
-file keeps a worker under, not the cache.) A user's own `JAX_COMPILATION_CACHE_DIR` is
-left alone.
+One JAX compilation cache for the whole run, empty at its start, for the test processes
+(pytest and its xdist workers) and the notebooks and command lines they start in
+subprocesses, keeping every program however fast it compiled (the rule of seajax's own
+folder, `seajax/_cache.py`): the same PSO task, pipeline and solvers are compiled in
+tests of both workers and in many subprocesses, and a worker compiles again what it
+freed to stay under the kernel's cap on memory mappings (the fixture at the end of this
+file); a program compiled once is loaded after that. A user's own
+`JAX_COMPILATION_CACHE_DIR` is left alone.
 """
 
 import atexit
@@ -21,7 +21,7 @@ import tempfile
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="seajax-tests-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
-    os.environ["SEAJAX_TEST_JAX_CACHE"] = _cache  # ours, not a user's (workers read it)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 
 # The test suite is compile-bound (most of its time is XLA compiling): XLA's older CPU
@@ -45,10 +45,6 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-_ours = os.environ.get("SEAJAX_TEST_JAX_CACHE")
-if _ours and _ours == os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-    # the cache directory above is for the subprocesses only (module doc)
-    jax.config.update("jax_compilation_cache_dir", None)
 
 import pytest  # noqa: E402
 

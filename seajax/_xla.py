@@ -129,8 +129,13 @@ def _optional_flag_wanted(flag, switch, known, environ, jaxlib_version, default)
     return version is not None and version.startswith(known)
 
 
-def _add_flag(flag: str) -> None:
+def _add_flag(flag: str, wanted: bool) -> bool:
+    """Add `flag` to `XLA_FLAGS` if `wanted` and JAX's backend has not started (after the
+    start it would not count); `True` if it was added."""
+    if _backend_started() or not wanted:
+        return False
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+    return True
 
 
 def fast_compile_wanted(environ=None, jaxlib_version: str | None = None, *,
@@ -147,10 +152,7 @@ def ensure_fast_compile_flags(*, default: bool = False) -> bool:
 
     **Returns:** `True` if it was added.
     """
-    if _backend_started() or not fast_compile_wanted(default=default):
-        return False
-    _add_flag(FAST_COMPILE_FLAG)
-    return True
+    return _add_flag(FAST_COMPILE_FLAG, fast_compile_wanted(default=default))
 
 
 SERIAL_DOTS_FLAG = "--xla_cpu_multi_thread_eigen=false"
@@ -167,10 +169,7 @@ def serial_dots_wanted(environ=None, jaxlib_version: str | None = None) -> bool:
 def ensure_serial_dots_flag() -> bool:
     """Add `SERIAL_DOTS_FLAG` to `XLA_FLAGS` where `serial_dots_wanted()` and JAX's backend
     has not started yet (module doc). **Returns:** `True` if it was added."""
-    if _backend_started() or not serial_dots_wanted():
-        return False
-    _add_flag(SERIAL_DOTS_FLAG)
-    return True
+    return _add_flag(SERIAL_DOTS_FLAG, serial_dots_wanted())
 
 
 MAP_COUNT_FRACTION = 0.5  # release compiled code above this share of `vm.max_map_count`

@@ -141,16 +141,22 @@ def test_fast_compile_flag_only_where_wanted_and_known():
     assert not fast_compile_wanted({}, "0.11.0", default=True)
 
 
-def test_fast_compile_flag_is_not_added_once_the_backend_runs(monkeypatch):
+@pytest.mark.parametrize("which", ["fast_compile", "serial_dots"])
+def test_an_optional_flag_is_not_added_once_the_backend_runs(monkeypatch, which):
     import jax.numpy as jnp
 
-    from seajax._xla import FAST_COMPILE_FLAG, ensure_fast_compile_flags
+    from seajax import _xla
 
     jnp.zeros(1).block_until_ready()  # the backend is running in this process
     monkeypatch.setenv("XLA_FLAGS", "")
-    monkeypatch.setenv("SEAJAX_FAST_COMPILE", "1")
-    assert ensure_fast_compile_flags(default=True) is False
-    assert FAST_COMPILE_FLAG not in os.environ["XLA_FLAGS"]
+    if which == "fast_compile":
+        monkeypatch.setenv("SEAJAX_FAST_COMPILE", "1")
+        flag, added = _xla.FAST_COMPILE_FLAG, _xla.ensure_fast_compile_flags(default=True)
+    else:
+        monkeypatch.delenv("SEAJAX_SERIAL_DOTS", raising=False)
+        flag, added = _xla.SERIAL_DOTS_FLAG, _xla.ensure_serial_dots_flag()
+    assert added is False
+    assert flag not in os.environ["XLA_FLAGS"]
 
 
 def test_serial_dots_flag_by_default_where_known():
@@ -163,18 +169,6 @@ def test_serial_dots_flag_by_default_where_known():
     assert serial_dots_wanted({"SEAJAX_SERIAL_DOTS": "1"}, "0.10.2")
     assert not serial_dots_wanted({"XLA_FLAGS": f"{name}=true"}, "0.10.2")  # the user's
     assert not serial_dots_wanted({}, "0.11.0")  # XLA aborts on a flag it does not know
-
-
-def test_serial_dots_flag_is_not_added_once_the_backend_runs(monkeypatch):
-    import jax.numpy as jnp
-
-    from seajax._xla import SERIAL_DOTS_FLAG, ensure_serial_dots_flag
-
-    jnp.zeros(1).block_until_ready()  # the backend is running in this process
-    monkeypatch.setenv("XLA_FLAGS", "")
-    monkeypatch.delenv("SEAJAX_SERIAL_DOTS", raising=False)
-    assert ensure_serial_dots_flag() is False
-    assert SERIAL_DOTS_FLAG not in os.environ["XLA_FLAGS"]
 
 
 def test_the_command_line_compiles_fast_for_its_compile_bound_commands():

@@ -47,20 +47,27 @@ def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
     """The benchmark's protocol on the shipped estimation record: fit on its first 700
     samples, score in free run on the other 324 as a separate record. The subspace
     model is as good as ARX (measured: 0.946 V against 0.927 V), every family is within
-    1 V (the benchmark's bar for a usable model; the mean gives 2.44 V), and the NARX
+    1 V (the benchmark's bar for a usable model; the mean gives 2.44 V), the NARX
     network, chosen among structures and starts on the order-selection block, beats the
-    linear models (measured: 0.584 V)."""
+    linear models (measured: 0.584 V), and so does the general neural state space, for
+    every seed (measured over seeds 0-13: 0.62-0.93 V; seeds 0 and 1: 0.692, 0.647 V):
+    the last block drives the pump below every input of the estimation block, and the
+    median of five fits linear in the input holds up there where one fit may not."""
     d = ident.load_cascaded_tanks()
     u, y = np.asarray(d.u), np.asarray(d.y)
     est = ident.IOData(u[:700], y[:700], d.dt, source="first 700")
     val = ident.IOData(u[700:], y[700:], d.dt, source="last 324")
-    r = ident.identify(est, val, key=jr.key(0))
+    r = ident.identify(est, val, key=jr.key(0), models=("ss", "arx", "armax", "nn", "nss"))
     rmse = {f: c.scores.value("rmse") for f, c in r.free_run.items()}
     constant = float(np.std(y[700 + 10:]))  # the best constant on the scored samples
     assert all(v < 0.75 * constant for v in rmse.values()), (rmse, constant)
     assert rmse["ss"] < 1.05 * rmse["arx"], rmse
     assert max(rmse.values()) < 1.0, rmse
     assert rmse["nn"] < 0.75 and r.best() == "nn", rmse
+    assert r.orders["nss"]["structure"] == "general" and rmse["nss"] < rmse["ss"], rmse
+    assert r.one_step["nss"].scores.horizon == "free-run"  # no predictor: its free run
+    again = ident.identify(est, val, key=jr.key(1), models=("nss",))
+    assert again.free_run["nss"].scores.value("rmse") < rmse["ss"], rmse
 
 
 @pytest.mark.slow

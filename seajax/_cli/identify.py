@@ -27,9 +27,10 @@ def add_parser(sub) -> None:
     i.add_argument("--model", "--models", dest="models", default="all", metavar="FAMILIES",
                    help="comma-separated families among ss, arx, armax, nn, nss, or all (the "
                         "default: ss, arx, armax, nn; the neural state space nss on request)")
-    i.add_argument("--nss-structure", choices=["general", "cascade"], default="general",
-                   help="with --model nss: general (a state network on a linear state space, "
-                        "any inputs and outputs) or cascade (two tanks in series, SISO)")
+    i.add_argument("--nss-structure", choices=["general", "full", "cascade"], default="general",
+                   help="with --model nss: general (a linear state space with a network of "
+                        "its output fed back, any inputs and outputs), full (the network on "
+                        "the state and the input) or cascade (two tanks in series, SISO)")
     i.add_argument("--epochs", type=int, default=3000, help="network training epochs")
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--json", default=None, help="write the scores as JSON to this file")

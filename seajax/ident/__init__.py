@@ -38,6 +38,7 @@ from ._data import merge as merge
 from ._data import split as split
 from ._datasets import load_cascaded_tanks as load_cascaded_tanks
 from ._datasets import load_emps as load_emps
+from ._ensemble import MedianEnsemble as MedianEnsemble
 from ._generate import elbow_load as elbow_load
 from ._generate import sea_dataset as sea_dataset
 from ._identify import FAMILIES as FAMILIES

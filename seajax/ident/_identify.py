@@ -47,6 +47,7 @@ from ._checks import (
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, min_record, split, split_sizes
+from ._ensemble import MedianEnsemble
 from ._select import NSS_STRUCTURES, fit_families, mean_nrmse, nss_orders
 
 __all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES", "FAMILIES"]
@@ -174,7 +175,7 @@ def _needs(models, n_u: int, n_y: int, max_order: int, o: int) -> dict:
         p = _nn_params(n_u, n_y)
         need["nn"] = (2 + p + 1, f"NARX 2-{_NN['hidden']}-{n_y} with bypass: {p} parameters")
     if "nss" in models:
-        need["nss"] = (2 * 2 * 3 + 3 + 2 + 20, "neural state space: n4sid of order 3 and a "
+        need["nss"] = (2 * 2 * 4 + 4 + 2 + 20, "neural state space: n4sid of order 4 and a "
                        "simulation of at least 20 samples")  # fmt: skip
     return need
 
@@ -218,8 +219,10 @@ def identify(
     `_select.NARX_CANDIDATES` (na, nb up to 2 and 4, the network on every regressor or
     on the output lags only) and three starts from `key`, the best free run on that
     block); on request `"nss"` (`_select.select_nss`: `nss_structure="general"`, a state
-    network on n4sid's model, `ident.neural_ss`, or `"cascade"`, the two-tank `ident.nss`,
-    SISO; several starts; its 1-step row is its free run). Linear models estimate `x0` on
+    network of the output on n4sid's model, `ident.neural_ss(nonlinear="outputs")`, or
+    `"full"`, the network on the state and the input, each the median of the five best of
+    nine fits (`MedianEnsemble`); or `"cascade"`, the two-tank `ident.nss`, SISO, the best
+    of six; its 1-step row is its free run). Linear models estimate `x0` on
     the first 10 scored samples, NARX takes them as initial lags, nss models estimate
     their state there; those samples are not scored.
 
@@ -374,8 +377,9 @@ def identify(
             fitted[fam] = nss_orders(m)
             nx = fitted[fam]["n_x"]
             need_pe[fam], why_pe[fam] = 2 * nx, f"2 n_x, n_x = {nx}, necessary only"
-            n_params[fam] = int(sum(x.size for x in jax.tree_util.tree_leaves(
-                eqx.filter(m.params, eqx.is_inexact_array))))  # fmt: skip
+            members = m.members if isinstance(m, MedianEnsemble) else (m,)  # each fit alone
+            n_params[fam] = max(int(sum(x.size for x in jax.tree_util.tree_leaves(
+                eqx.filter(e.params, eqx.is_inexact_array)))) for e in members)  # fmt: skip
         elif fam in ("arx", "armax"):
             fitted[fam] = {k: int(v) for k, v in m.orders.items()}
             nb = fitted[fam]["nb"]

@@ -4,8 +4,15 @@ In the style of SUBNET (Beintema, Toth & Schoukens 2021) for any number of input
 outputs, in standardised units ($\tilde u = (u - \bar u)/s_u$, $\tilde y = (y - \bar
 y)/s_y$ of the estimation block):
 
-$$x_{t+1} = A x_t + B \tilde u_t + W_2 \tanh(W_1 [x_t; \tilde u_t] + b_1),\qquad
-  \tilde y_t = C x_t .$$
+$$x_{t+1} = A x_t + B \tilde u_t + W_2 \tanh(W_1 z_t + b_1),\qquad \tilde y_t = C x_t,$$
+
+where the network sees $z_t = [x_t; \tilde u_t]$ (`nonlinear="all"`) or only the model's
+output $z_t = C x_t$ (`nonlinear="outputs"`): a linear state space with a static
+nonlinearity of its output fed back (a nonlinear LFR, the Lur'e form), linear in the
+input, as NARX's `nonlinear="outputs"` is. The second form extrapolates in the input
+as a linear model does and is nonlinear only in the range its output covered; on the
+cascaded tanks, whose last block drives the pump below any input of the estimation
+block, it is what holds up in free run (DESIGN.md, "Identification").
 
 - **Start**: $A, B, C$ from `n4sid` (order `n_x`, stable $A$) on the standardised block,
   so training starts from the best linear model and the network only learns what it
@@ -42,7 +49,11 @@ from ._lm import check_blocks, check_init_window, train_output_error
 from ._statespace import horizon_label, initial_label, initial_state
 from ._subspace import n4sid
 
-__all__ = ["NeuralSSParams", "NeuralSSModel", "NeuralSSFit", "neural_ss"]
+__all__ = ["NeuralSSParams", "NeuralSSModel", "NeuralSSFit", "neural_ss", "NONLINEAR_INPUTS"]
+
+NONLINEAR_INPUTS = ("all", "outputs")
+"""What the state network of `neural_ss` sees: `"all"` the state and the input,
+`"outputs"` the model's output `C x` (module doc)."""
 
 
 class NeuralSSParams(eqx.Module):
@@ -51,7 +62,7 @@ class NeuralSSParams(eqx.Module):
     A: Float[Array, "n_x n_x"] = eqx.field(converter=float_array)
     B: Float[Array, "n_x n_u"] = eqx.field(converter=float_array)
     C: Float[Array, "n_y n_x"] = eqx.field(converter=float_array)
-    W1: Float[Array, "hidden n_in"] = eqx.field(converter=float_array)
+    W1: Float[Array, "hidden n_in"] = eqx.field(converter=float_array)  # n_in: module doc
     b1: Float[Array, " hidden"] = eqx.field(converter=float_array)
     W2: Float[Array, "n_x hidden"] = eqx.field(converter=float_array)
 
@@ -61,7 +72,8 @@ class NeuralSSModel(eqx.Module):
     the linear models, so `compare` scores it with the same rule.
 
     **Fields:** `params` (`NeuralSSParams`), `u_mean`, `u_std`, `y_mean`, `y_std` (the
-    standardisation), `dt` (s), `x0_prior` (weight of the encoder's prior).
+    standardisation), `dt` (s), `x0_prior` (weight of the encoder's prior), `nonlinear`
+    (what the state network sees, `NONLINEAR_INPUTS`).
     """
 
     params: NeuralSSParams
@@ -71,6 +83,7 @@ class NeuralSSModel(eqx.Module):
     y_std: Float[Array, " n_y"] = eqx.field(converter=float_array)
     dt: float = eqx.field(static=True)
     x0_prior: float = eqx.field(static=True, default=1e-2)
+    nonlinear: str = eqx.field(static=True, default="all")
 
     @property
     def n_x(self) -> int:
@@ -79,7 +92,8 @@ class NeuralSSModel(eqx.Module):
     def step(self, x, ut):
         """One sample in standardised units: `(x, u~) -> x_next`."""
         p = self.params
-        return p.A @ x + p.B @ ut + p.W2 @ jnp.tanh(p.W1 @ jnp.concatenate([x, ut]) + p.b1)
+        z = p.C @ x if self.nonlinear == "outputs" else jnp.concatenate([x, ut])
+        return p.A @ x + p.B @ ut + p.W2 @ jnp.tanh(p.W1 @ z + p.b1)
 
     def _states(self, u, x0):
         ut = (u - self.u_mean) / self.u_std
@@ -192,6 +206,7 @@ def neural_ss(
     init_scale: float = 1.0,
     x0_prior: float = 1e-2,
     min_grad: float = 1e-10,
+    nonlinear: str = "all",
 ) -> NeuralSSFit:
     """Identify a general neural state-space model (module doc).
 
@@ -200,7 +215,8 @@ def neural_ss(
     `hidden` (tanh units), `epochs`, `max_fail` (epochs without a new best validation
     free run before stopping), `mu` (initial LM damping), `init_samples` (the encoder's
     window on the validation block, not scored), `init_scale` (of `W1`), `x0_prior`,
-    `min_grad`.
+    `min_grad`, `nonlinear` (what the state network sees: `"all"`, the state and the
+    input, or `"outputs"`, the model's output; module doc).
 
     **Raises** `ValueError` naming the argument: not `IOData`, different signals or
     `dt`, a bad integer, a validation block no longer than `init_samples`.
@@ -209,12 +225,14 @@ def neural_ss(
     require_ints(("n_x", n_x, 1), ("hidden", hidden, 1), ("epochs", epochs, 1),
                  ("max_fail", max_fail, 1), ("init_samples", init_samples, 1))  # fmt: skip
     check_init_window(init_samples, validation)
+    if nonlinear not in NONLINEAR_INPUTS:
+        raise ValueError(f"`nonlinear` must be one of {NONLINEAR_INPUTS}; got {nonlinear!r}")
     u, y = np.asarray(train.u), np.asarray(train.y)
     um, us = u.mean(0), np.where(u.std(0) > 0, u.std(0), 1.0)
     ym, ys = y.mean(0), np.where(y.std(0) > 0, y.std(0), 1.0)
     std = IOData((u - um) / us, (y - ym) / ys, train.dt)
     lin = n4sid(std, int(n_x), stable=True)
-    n_in = int(n_x) + train.n_u
+    n_in = train.n_y if nonlinear == "outputs" else int(n_x) + train.n_u
     k1, k2 = jr.split(key)
     dtype = jnp.result_type(float)
     W1 = init_scale * jr.normal(k1, (hidden, n_in), dtype) / np.sqrt(n_in)
@@ -223,7 +241,8 @@ def neural_ss(
         W2=0.01 * jr.normal(k2, (int(n_x), hidden), dtype) / np.sqrt(hidden),
     )  # fmt: skip
     model = NeuralSSModel(params=params, u_mean=um, u_std=us, y_mean=ym, y_std=ys,
-                          dt=float(train.dt), x0_prior=float(x0_prior))  # fmt: skip
+                          dt=float(train.dt), x0_prior=float(x0_prior),
+                          nonlinear=nonlinear)  # fmt: skip
     x0 = _estimate_x0(model, train.u, train.y)
     num = (jnp.asarray(max_fail), jnp.asarray(mu, dtype), jnp.asarray(min_grad, dtype))
     best, xb, es = _train(model, x0, train.u, train.y, validation.u, validation.y,

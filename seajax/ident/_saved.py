@@ -42,6 +42,7 @@ import numpy as np
 
 from .._io import atomic_write_bytes
 from ._arx import PolyModel
+from ._ensemble import MedianEnsemble
 from ._network import NNModel
 from ._neural_ss import NeuralSSModel, NeuralSSParams
 from ._nss import CascadeParams, NSSModel
@@ -55,7 +56,7 @@ __all__ = [
 MODEL_FILE_FORMAT = "seajax.ident_models/1"
 _META = "__meta__"
 _CLASSES = {c.__name__: c for c in (StateSpaceModel, PolyModel, NNModel, NSSModel, CascadeParams,
-                                     NeuralSSModel, NeuralSSParams)}
+                                     NeuralSSModel, NeuralSSParams, MedianEnsemble)}
 _ACTIVATIONS = {"tanh": jnp.tanh}
 
 
@@ -191,14 +192,18 @@ def _decode(spec, arrays, path: Path):
                 f"{path}: unknown model class {spec['module']!r} (this seajax reads "
                 f"{sorted(_CLASSES)}); was it written by a newer seajax?"
             )
-        fields = {f.name for f in dataclasses.fields(cls)}
+        fields = {f.name: f for f in dataclasses.fields(cls)}
         got = set(spec.get("fields", {}))
-        if got != fields:
+        # a field added later with a default (its value in every earlier file) may be absent
+        later = {n for n, f in fields.items() if f.default is not dataclasses.MISSING}
+        if not (set(fields) - later <= got <= set(fields)):
             raise bad(
                 f"{path}: a {cls.__name__} needs fields {sorted(fields)}; the file has "
                 f"{sorted(got)}"
             )
         obj = object.__new__(cls)  # the saved values as they are: no converter reruns
+        for name in sorted(later - got):
+            object.__setattr__(obj, name, fields[name].default)
         for name, s in spec["fields"].items():
             object.__setattr__(obj, name, _decode(s, arrays, path))
         return obj

@@ -33,13 +33,14 @@ import numpy as np
 from ._arx import armax, select_order
 from ._compare import compare
 from ._data import IOData
+from ._ensemble import MedianEnsemble
 from ._neural_ss import neural_ss
 from ._nn import nn
 from ._nss import NSSModel, nss
 from ._subspace import n4sid
 
 __all__ = ["mean_nrmse", "free_run_error", "select_n4sid", "select_narx", "select_nss",
-           "nss_orders", "NSS_STRUCTURES", "fit_families"]
+           "nss_orders", "NSS_STRUCTURES", "NSS_MEMBERS", "fit_families"]
 
 
 def mean_nrmse(scores) -> float:
@@ -110,23 +111,36 @@ def select_narx(train: IOData, validation: IOData, *, key, candidates=NARX_CANDI
     return models[best], errors
 
 
-NSS_STRUCTURES = ("general", "cascade")
-"""The neural state-space forms `identify` offers: `"general"` (`neural_ss`: any inputs
-and outputs, `n_x` in 1..3) and `"cascade"` (`nss`: two tanks in series, SISO)."""
+NSS_STRUCTURES = ("general", "full", "cascade")
+"""The neural state-space forms `identify` offers: `"general"` (`neural_ss` with the
+state network on the model's output, `nonlinear="outputs"`: any inputs and outputs,
+linear in the input), `"full"` (`neural_ss`, the network on the state and the input) and
+`"cascade"` (`nss`: two tanks in series, SISO)."""
+
+NSS_MEMBERS = 5
+"""How many of the general and full forms' nine candidates (`n_x` 2-4, three starts)
+`select_nss` keeps, best on validation first: the model is the median of their free runs
+(`MedianEnsemble`). The single best on validation simulated the cascaded tanks' test block
+to 0.56-2.3 V over ten seeds, the median of the five best to 0.64-0.78 V (DESIGN.md,
+"Identification"). The two-tank cascade, whose physics fixes its extrapolation, keeps its
+single best (0.284 V)."""
 
 
 def select_nss(train: IOData, validation: IOData, *, key, structure: str = "general",
                n_starts: int = 3, init_samples: int, progress=None):  # fmt: skip
-    """The neural state-space model of `structure` (`NSS_STRUCTURES`) whose free run on
-    the validation block is best over its candidates: `"general"` `n_x` in 1..3, `"cascade"`
-    both pump-gain starts (`nss(init=...)`), each with `n_starts` keys;
-    `(model, {candidate: error})`."""
+    """The neural state-space model of `structure` (`NSS_STRUCTURES`) chosen on the free
+    run on the validation block: `"general"` and `"full"` try `n_x` in 2..4 with
+    `n_starts` keys each and return the `MedianEnsemble` of the `NSS_MEMBERS` best;
+    `"cascade"` tries both pump-gain starts (`nss(init=...)`) with `n_starts` keys each and
+    returns the best; `(model, {candidate: error})`, the ensemble's own error under
+    `"median"`."""
     if structure not in NSS_STRUCTURES:
         raise ValueError(f"`nss_structure` must be one of {NSS_STRUCTURES}; got {structure!r}")
     if structure == "cascade":
         cands = [("init", v) for v in ("unit", "steady-state")]
     else:
-        cands = [("n_x", n) for n in (1, 2, 3)]
+        cands = [("n_x", n) for n in (2, 3, 4)]
+    nonlinear = "outputs" if structure == "general" else "all"
     errors, models = {}, {}
     keys = jr.split(key, n_starts)
     total, i = len(cands) * n_starts, 0
@@ -138,17 +152,31 @@ def select_nss(train: IOData, validation: IOData, *, key, structure: str = "gene
             if structure == "cascade":
                 m = nss(train, validation, key=k, init=v, init_samples=init_samples, hidden=8).model
             else:
-                m = neural_ss(train, validation, key=k, n_x=v, init_samples=init_samples).model
+                m = neural_ss(train, validation, key=k, n_x=v, init_samples=init_samples,
+                              nonlinear=nonlinear).model  # fmt: skip
             models[v, s], errors[v, s] = m, free_run_error(m, validation, init_samples)
-    best = min(errors, key=errors.get)
-    return models[best], errors
+    ranked = sorted(errors, key=errors.get)
+    if structure == "cascade":
+        return models[ranked[0]], errors
+    ens = MedianEnsemble(tuple(models[c] for c in ranked[:NSS_MEMBERS]))
+    errors["median"] = free_run_error(ens, validation, init_samples)
+    return ens, errors
 
 
 def nss_orders(m) -> dict:
-    """What `identify` reports of a neural state-space model: structure, states, units."""
+    """What `identify` reports of a neural state-space model: structure, states, units
+    (of an ensemble: its members' states, largest first, and their count)."""
     if isinstance(m, NSSModel):  # the two-tank cascade
         return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1])}
-    return {"structure": "general", "n_x": int(m.n_x), "hidden": int(m.params.b1.shape[0])}
+    if isinstance(m, MedianEnsemble):
+        first = m.members[0]
+        return {"structure": "general" if first.nonlinear == "outputs" else "full",
+                "n_x": max(int(e.n_x) for e in m.members),
+                "members": len(m.members),
+                "member_n_x": [int(e.n_x) for e in m.members],
+                "hidden": int(first.params.b1.shape[0])}  # fmt: skip
+    return {"structure": "general" if m.nonlinear == "outputs" else "full",
+            "n_x": int(m.n_x), "hidden": int(m.params.b1.shape[0])}  # fmt: skip
 
 
 def fit_families(

@@ -47,7 +47,6 @@ from ._checks import (
 )
 from ._compare import Comparison, compare, format_scores, undefined_message
 from ._data import IOData, min_record, split, split_sizes
-from ._ensemble import MedianEnsemble
 from ._select import NSS_STRUCTURES, fit_families, mean_nrmse, nss_orders
 
 __all__ = ["identify", "IdentifyResult", "MODEL_FAMILIES", "FAMILIES"]
@@ -377,9 +376,7 @@ def identify(
             fitted[fam] = nss_orders(m)
             nx = fitted[fam]["n_x"]
             need_pe[fam], why_pe[fam] = 2 * nx, f"2 n_x, n_x = {nx}, necessary only"
-            members = m.members if isinstance(m, MedianEnsemble) else (m,)  # each fit alone
-            n_params[fam] = max(int(sum(x.size for x in jax.tree_util.tree_leaves(
-                eqx.filter(e.params, eqx.is_inexact_array)))) for e in members)  # fmt: skip
+            n_params[fam] = fitted[fam]["n_params"]
         elif fam in ("arx", "armax"):
             fitted[fam] = {k: int(v) for k, v in m.orders.items()}
             nb = fitted[fam]["nb"]

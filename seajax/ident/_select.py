@@ -27,6 +27,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 
+import equinox as eqx
+import jax
 import jax.random as jr
 import numpy as np
 
@@ -164,19 +166,22 @@ def select_nss(train: IOData, validation: IOData, *, key, structure: str = "gene
 
 
 def nss_orders(m) -> dict:
-    """What `identify` reports of a neural state-space model: structure, states, units
-    (of an ensemble: its members' states, largest first, and their count)."""
+    """What `identify` reports of a neural state-space model: structure, states, units,
+    trained parameters (of an ensemble: its members' states and count, the largest
+    member's states and parameters, since each member is fitted alone)."""
+    members = m.members if isinstance(m, MedianEnsemble) else (m,)
+    n_params = max(sum(int(x.size) for x in jax.tree_util.tree_leaves(
+        eqx.filter(e.params, eqx.is_inexact_array))) for e in members)  # fmt: skip
     if isinstance(m, NSSModel):  # the two-tank cascade
-        return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1])}
+        return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1]),
+                "n_params": n_params}  # fmt: skip
+    first = members[0]
+    out = {"structure": "general" if first.nonlinear == "outputs" else "full",
+           "n_x": max(int(e.n_x) for e in members), "hidden": int(first.params.b1.shape[0]),
+           "n_params": n_params}  # fmt: skip
     if isinstance(m, MedianEnsemble):
-        first = m.members[0]
-        return {"structure": "general" if first.nonlinear == "outputs" else "full",
-                "n_x": max(int(e.n_x) for e in m.members),
-                "members": len(m.members),
-                "member_n_x": [int(e.n_x) for e in m.members],
-                "hidden": int(first.params.b1.shape[0])}  # fmt: skip
-    return {"structure": "general" if m.nonlinear == "outputs" else "full",
-            "n_x": int(m.n_x), "hidden": int(m.params.b1.shape[0])}  # fmt: skip
+        out.update(members=len(members), member_n_x=[int(e.n_x) for e in members])
+    return out
 
 
 def fit_families(

@@ -306,7 +306,8 @@ outflows, pump flow linear in the voltage) holds outside the training range and 
 ARX on both.
 """),
     ("code", """
-study = ident.cascaded_tanks_study(key=jr.PRNGKey(0), n_seeds=1 if QUICK else 3)
+study = ident.cascaded_tanks_study(key=jr.PRNGKey(0), n_seeds=1 if QUICK else 3,
+                                   epochs=60 if QUICK else None)
 print(f"{'family':8s} {'validation RMSE (V)':>20s} {'test RMSE (V)':>14s} {'test fit %':>11s}")
 for fam in ("arx", "armax", "n4sid", "nn", "nss"):
     r = study[fam]

@@ -727,6 +727,12 @@ CASES = [
     ("max_order 0", id_max_order_zero, ValueError, "`max_order` must be an int >= 1; got 0"),
     ("nn_epochs 0", id_epochs_zero, ValueError, "`nn_epochs` must be an int >= 1; got 0"),
     ("data not IOData", id_not_iodata, ValueError, "`data` must be an IOData; got ndarray"),
+    (
+        "tanks study with zero epochs",
+        lambda tmp: ident.cascaded_tanks_study(key=jr.PRNGKey(0), epochs=0),
+        ValueError,
+        "`epochs` must be an int >= 1; got 0",
+    ),
     # scores
     (
         "score of a constant output",

@@ -28,6 +28,7 @@ import numpy as np
 from jaxtyping import PRNGKeyArray
 
 from ._arx import armax, arx
+from ._checks import require_ints
 from ._compare import compare
 from ._data import split
 from ._datasets import load_cascaded_tanks, load_emps
@@ -52,7 +53,8 @@ def _best(cands):
     return min(cands, key=lambda c: c["val"] if np.isfinite(c["val"]) else np.inf)
 
 
-def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: int = 15) -> dict:
+def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: int = 15,
+                         epochs: int | None = None) -> dict:
     """Identify the cascaded tanks with ARX, ARMAX, N4SID, NARX nets and the two-tank NSS.
 
     ARX orders from (na, nb) in {(2,2), (3,3), (4,4), (2,8), (3,10), (2,15)}, N4SID
@@ -64,12 +66,17 @@ def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: i
     same training criterion and early stopping; two seeds per start keep the study near
     100 s), each family's member picked by its validation free-run RMSE. Every model's
     initial state comes from the first `init_samples` samples of the scored block
-    (`compare(..., init_samples=)`).
+    (`compare(..., init_samples=)`). `epochs` caps each network's training (default:
+    `nn`'s and `nss`'s own; a small cap is for a quick run, not for its numbers).
 
     **Returns:** a dict: per family ("arx", "armax", "n4sid", "nn", "nss") the chosen
     configuration, validation and test RMSE (V) and fit (%), all NN and NSS candidates
     (so the seed spread is visible), and the published baselines.
     """
+    require_ints(("n_seeds", n_seeds, 1), ("init_samples", init_samples, 1))
+    if epochs is not None:
+        require_ints(("epochs", epochs, 1))
+    cap = {} if epochs is None else {"epochs": int(epochs)}
     data = load_cascaded_tanks()
     tr, va, te = split(data)
 
@@ -108,7 +115,8 @@ def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: i
     cands = []
     for cfg in TANKS_NN_CONFIGS:
         for s, k in enumerate(jr.split(key, n_seeds)):
-            f = nn(tr, va, key=k, loss="simulation", validate_on="free-run", max_fail=20, **cfg)
+            f = nn(tr, va, key=k, loss="simulation", validate_on="free-run", max_fail=20,
+                   **cfg, **cap)  # fmt: skip
             cands.append(dict(config=dict(cfg, seed=s), epochs=int(f.best_epoch), **score(f.model)))
     out["nn"] = dict(
         _best(cands), candidates=cands, median_test=float(np.median([c["test"] for c in cands]))
@@ -119,7 +127,7 @@ def cascaded_tanks_study(*, key: PRNGKeyArray, n_seeds: int = 3, init_samples: i
     cands = []
     for init in ("unit", "steady-state"):
         for s, k in enumerate(jr.split(jr.fold_in(key, 1), min(n_seeds, 2))):
-            f = nss(tr, va, key=k, init=init, init_samples=init_samples, **nss_config)
+            f = nss(tr, va, key=k, init=init, init_samples=init_samples, **nss_config, **cap)
             cfg = dict(nss_config, init=init, seed=s)
             cands.append(dict(config=cfg, epochs=int(f.best_epoch), **score(f.model)))
     out["nss"] = dict(

@@ -43,28 +43,21 @@ def test_subspace_order_is_chosen_by_the_free_run_on_validation():
 
 
 @pytest.mark.slow
-def test_every_family_simulates_the_cascaded_tanks_better_than_the_mean():
+def test_the_general_neural_state_space_holds_up_on_the_tanks_for_every_seed():
     """The benchmark's protocol on the shipped estimation record: fit on its first 700
-    samples, score in free run on the other 324 as a separate record. The subspace
-    model is as good as ARX (measured: 0.946 V against 0.927 V), every family is within
-    1 V (the benchmark's bar for a usable model; the mean gives 2.44 V), the NARX
-    network, chosen among structures and starts on the order-selection block, beats the
-    linear models (measured: 0.584 V), and so does the general neural state space, for
-    every seed (measured over seeds 0-13: 0.62-0.93 V; seeds 0 and 1: 0.692, 0.647 V):
-    the last block drives the pump below every input of the estimation block, and the
-    median of five fits linear in the input holds up there where one fit may not."""
+    samples, score in free run on the other 324 as a separate record (the other families
+    under it: the command's test below). The general neural state space beats the linear
+    models for every seed (measured over seeds 0-13: 0.62-0.93 V; seeds 0 and 1: 0.692,
+    0.647 V; the subspace model 0.946 V, the mean 2.44 V): the last block drives the pump
+    below every input of the estimation block, and the median of five fits linear in the
+    input holds up there where one fit may not (DESIGN.md, "Identification")."""
     d = ident.load_cascaded_tanks()
     u, y = np.asarray(d.u), np.asarray(d.y)
     est = ident.IOData(u[:700], y[:700], d.dt, source="first 700")
     val = ident.IOData(u[700:], y[700:], d.dt, source="last 324")
-    r = ident.identify(est, val, key=jr.key(0), models=("ss", "arx", "armax", "nn", "nss"))
+    r = ident.identify(est, val, key=jr.key(0), models=("ss", "nss"))
     rmse = {f: c.scores.value("rmse") for f, c in r.free_run.items()}
-    constant = float(np.std(y[700 + 10:]))  # the best constant on the scored samples
-    assert all(v < 0.75 * constant for v in rmse.values()), (rmse, constant)
-    assert rmse["ss"] < 1.05 * rmse["arx"], rmse
-    assert max(rmse.values()) < 1.0, rmse
-    assert rmse["nn"] < 0.75 and r.best() == "nn", rmse
-    assert r.orders["nss"]["structure"] == "general" and rmse["nss"] < rmse["ss"], rmse
+    assert r.orders["nss"]["structure"] == "general" and rmse["nss"] < rmse["ss"] < 1.0, rmse
     assert r.one_step["nss"].scores.horizon == "free-run"  # no predictor: its free run
     again = ident.identify(est, val, key=jr.key(1), models=("nss",))
     assert again.free_run["nss"].scores.value("rmse") < rmse["ss"], rmse
@@ -75,8 +68,11 @@ def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
     """`seajax identify` with every family and the two-tank structure of the neural state
     space, under the benchmark's protocol (fit on the first 700 samples, score in free run
     on the other 324 as a separate record): the best family within 0.30 V, every family
-    within 1 V (measured at seed 0: nss 0.284 V, NARX 0.584 V, ARMAX 0.922 V, ARX 0.927 V,
-    ss 0.947 V).
+    within 1 V (the benchmark's bar for a usable model) and well below the best constant
+    (2.44 V), the subspace model as good as ARX, and the NARX network, chosen among
+    structures and starts on the order-selection block, better than the linear models
+    (measured at seed 0: nss 0.284 V, NARX 0.584 V, ARMAX 0.922 V, ARX 0.927 V, ss
+    0.947 V).
 
     The command runs as a user runs it: its own process, compiled with XLA's default
     optimisation, not the suite's reduced one (tests/conftest.py). Network training is
@@ -108,3 +104,7 @@ def test_the_cascaded_tanks_through_the_command_reach_the_benchmark(tmp_path):
     rmse = {f: s[f]["free-run"]["outputs"]["y"]["rmse"] for f in fams}
     assert min(rmse.values()) <= 0.30 and rmse["nss"] == min(rmse.values()), rmse
     assert max(rmse.values()) < 1.0, rmse
+    constant = float(np.std(y[700 + 10:]))  # the best constant on the scored samples
+    assert all(v < 0.75 * constant for v in rmse.values()), (rmse, constant)
+    assert rmse["ss"] < 1.05 * rmse["arx"], rmse
+    assert rmse["nn"] < 0.75 and rmse["nn"] == min(rmse[f] for f in fams[:4]), rmse

@@ -84,12 +84,15 @@ def _stay_under_the_map_cap():
 # in collection order (`--no-loadscope-reorder`: xdist would otherwise start the files
 # with the most tests first, which put the notebooks, 7 tests and a fifth of the run,
 # near the end, and one worker ran alone for the last 83 s). These files took longest in
-# a timed run (seconds of a worker, 2026-12-17, of about 1,450): started first, longest
-# first, they do not leave one worker running alone at the end while the other is idle.
-LONGEST_FIRST = ("test_notebooks.py", "test_cli.py", "test_sweep.py", "test_stepper_task.py",
-                 "test_ident_identify.py", "test_riccati.py", "test_xla_hazard.py",
-                 "test_lqr_batched.py", "test_linalg.py", "test_ident_neural_ss.py")
-# 279, 135, 93, 81, 79, 54, 45, 43, 40 and 39 s
+# a timed run (seconds of a worker, 2026-12-17, of about 1,420): started first, longest
+# first, they do not leave one worker running alone at the end while the other is idle
+# (with `test_tune_task.py`, 56 s, left in alphabetical order, the last file to start,
+# one worker ran alone for the last 46 s).
+LONGEST_FIRST = ("test_notebooks.py", "test_cli.py", "test_ident_identify.py", "test_sweep.py",
+                 "test_stepper_task.py", "test_xla_hazard.py", "test_tune_task.py",
+                 "test_riccati.py", "test_lqr_batched.py", "test_ident_neural_ss.py",
+                 "test_linalg.py")
+# 249, 134, 94, 81, 74, 57, 56, 45, 44, 41 and 37 s
 
 
 def pytest_collection_modifyitems(config, items):

@@ -47,9 +47,9 @@ def test_the_general_neural_state_space_holds_up_on_the_tanks_for_every_seed():
     """The benchmark's protocol on the shipped estimation record: fit on its first 700
     samples, score in free run on the other 324 as a separate record (the other families
     under it: the command's test below). The general neural state space beats the linear
-    models for every seed (measured over seeds 0-13: 0.62-0.93 V; seeds 0 and 1: 0.692,
-    0.647 V; the subspace model 0.946 V, the mean 2.44 V): the last block drives the pump
-    below every input of the estimation block, and the median of five fits linear in the
+    models for every seed (measured over seeds 0-13: 0.63-0.84 V; seeds 0 and 1: 0.710,
+    0.656 V; the subspace model 0.946 V, the mean 2.44 V): the last block drives the pump
+    below every input of the estimation block, and the median of seven fits linear in the
     input holds up there where one fit may not (DESIGN.md, "Identification")."""
     d = ident.load_cascaded_tanks()
     u, y = np.asarray(d.u), np.asarray(d.y)

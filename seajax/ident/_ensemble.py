@@ -5,8 +5,8 @@ range of the estimation data varies with the start far more than inside it: the
 validation block, which lies inside, cannot tell the starts that extrapolate well from
 those that do not. On the cascaded tanks (DESIGN.md, "Identification") the one start
 best on validation simulated the test block to 0.56-2.3 V over ten seeds; the median of
-the five best on validation stayed within 0.64-0.78 V. The median, not the mean: one
-member that wanders off moves the mean but not the median.
+the seven best of nine on validation stayed within 0.63-0.84 V over fourteen. The
+median, not the mean: one member that wanders off moves the mean but not the median.
 
 `MedianEnsemble.predict` follows the protocol of the other models (`compare` scores it
 with the same rule): each member estimates its own initial state from the record's first

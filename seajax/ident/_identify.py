@@ -219,7 +219,7 @@ def identify(
     on the output lags only) and three starts from `key`, the best free run on that
     block); on request `"nss"` (`_select.select_nss`: `nss_structure="general"`, a state
     network of the output on n4sid's model, `ident.neural_ss(nonlinear="outputs")`, or
-    `"full"`, the network on the state and the input, each the median of the five best of
+    `"full"`, the network on the state and the input, each the median of the seven best of
     nine fits (`MedianEnsemble`); or `"cascade"`, the two-tank `ident.nss`, SISO, the best
     of six; its 1-step row is its free run). Linear models estimate `x0` on
     the first 10 scored samples, NARX takes them as initial lags, nss models estimate

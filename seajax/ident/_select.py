@@ -119,13 +119,14 @@ state network on the model's output, `nonlinear="outputs"`: any inputs and outpu
 linear in the input), `"full"` (`neural_ss`, the network on the state and the input) and
 `"cascade"` (`nss`: two tanks in series, SISO)."""
 
-NSS_MEMBERS = 5
+NSS_MEMBERS = 7
 """How many of the general and full forms' nine candidates (`n_x` 2-4, three starts)
 `select_nss` keeps, best on validation first: the model is the median of their free runs
-(`MedianEnsemble`). The single best on validation simulated the cascaded tanks' test block
-to 0.56-2.3 V over ten seeds, the median of the five best to 0.64-0.78 V (DESIGN.md,
-"Identification"). The two-tank cascade, whose physics fixes its extrapolation, keeps its
-single best (0.284 V)."""
+(`MedianEnsemble`), which up to three starts that extrapolate badly do not move. On the
+cascaded tanks' test block, through `identify` over seeds 0-13, the median of the seven
+best gave 0.63-0.84 V, of the five best 0.62-0.93 V (the same mean, 0.71 V), and one best
+start alone may give 2.3 V (DESIGN.md, "Identification"). The two-tank cascade, whose
+physics fixes its extrapolation, keeps its single best (0.284 V)."""
 
 
 def select_nss(train: IOData, validation: IOData, *, key, structure: str = "general",

@@ -103,6 +103,26 @@ def _rewrite(path, out, *, meta=None, drop=None):
     return out
 
 
+def test_a_field_with_a_default_absent_from_the_file_loads_as_the_constructor_stores_it(
+        models, tmp_path):  # fmt: skip
+    """A field added with a default after a file was written loads as its default, through
+    the field's converter (here `singular_values`, `()` stored as an empty float array)."""
+    _, _, ms = models
+    path = ident.save_models(tmp_path / "m.npz", {"ss": ms["ss"]}, dt=ms["ss"].dt)
+
+    def drop(meta):
+        del meta["models"]["ss"]["fields"]["singular_values"]
+        return meta
+
+    back = ident.load_model(_rewrite(path, tmp_path / "old.npz", meta=drop))
+    fresh = ident.StateSpaceModel(A=back.A, B=back.B, C=back.C, D=back.D, K=back.K,
+                                  noise_cov=back.noise_cov, u0=back.u0, y0=back.y0, dt=back.dt)
+    assert isinstance(back.singular_values, type(fresh.singular_values))
+    assert back.singular_values.shape == (0,) == fresh.singular_values.shape
+    assert back.singular_values.dtype == fresh.singular_values.dtype
+    np.testing.assert_array_equal(np.asarray(back.A), np.asarray(ms["ss"].A))
+
+
 def test_bad_model_files_are_named(models, tmp_path):
     tr, _, ms = models
     good = ident.save_models(tmp_path / "good.npz", {"arx": ms["arx"]}, dt=tr.dt)

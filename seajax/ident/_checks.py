@@ -88,6 +88,17 @@ def is_int(value, minimum: int) -> bool:
     return not isinstance(value, bool) and isinstance(value, (int, np.integer)) and value >= minimum
 
 
+NONLINEAR_INPUTS = ("all", "outputs")
+"""What the network of `nn` and of `neural_ss` sees (their `nonlinear`): every input of
+the model, or only the outputs (the model linear in the input)."""
+
+
+def check_nonlinear(nonlinear) -> None:
+    """`ValueError` unless `nonlinear` is one of `NONLINEAR_INPUTS`."""
+    if nonlinear not in NONLINEAR_INPUTS:
+        raise ValueError(f"`nonlinear` must be one of {NONLINEAR_INPUTS}; got {nonlinear!r}")
+
+
 def require_ints(*checks: tuple[str, object, int]) -> None:
     """`ValueError` naming the first `(name, value, minimum)` whose value is not an int >=
     its minimum (the check of every count and order argument in `seajax.ident`)."""

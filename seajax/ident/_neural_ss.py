@@ -42,18 +42,14 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._checks import require_ints
+from ._checks import check_nonlinear, require_ints
 from ._data import IOData, float_array
 from ._early_stopping import TrainingResult
 from ._lm import check_blocks, check_init_window, train_output_error
 from ._statespace import horizon_label, initial_label, initial_state
 from ._subspace import n4sid
 
-__all__ = ["NeuralSSParams", "NeuralSSModel", "NeuralSSFit", "neural_ss", "NONLINEAR_INPUTS"]
-
-NONLINEAR_INPUTS = ("all", "outputs")
-"""What the state network of `neural_ss` sees: `"all"` the state and the input,
-`"outputs"` the model's output `C x` (module doc)."""
+__all__ = ["NeuralSSParams", "NeuralSSModel", "NeuralSSFit", "neural_ss"]
 
 
 class NeuralSSParams(eqx.Module):
@@ -73,7 +69,7 @@ class NeuralSSModel(eqx.Module):
 
     **Fields:** `params` (`NeuralSSParams`), `u_mean`, `u_std`, `y_mean`, `y_std` (the
     standardisation), `dt` (s), `x0_prior` (weight of the encoder's prior), `nonlinear`
-    (what the state network sees, `NONLINEAR_INPUTS`).
+    (what the state network sees, `_checks.NONLINEAR_INPUTS`).
     """
 
     params: NeuralSSParams
@@ -225,8 +221,7 @@ def neural_ss(
     require_ints(("n_x", n_x, 1), ("hidden", hidden, 1), ("epochs", epochs, 1),
                  ("max_fail", max_fail, 1), ("init_samples", init_samples, 1))  # fmt: skip
     check_init_window(init_samples, validation)
-    if nonlinear not in NONLINEAR_INPUTS:
-        raise ValueError(f"`nonlinear` must be one of {NONLINEAR_INPUTS}; got {nonlinear!r}")
+    check_nonlinear(nonlinear)
     u, y = np.asarray(train.u), np.asarray(train.y)
     um, us = u.mean(0), np.where(u.std(0) > 0, u.std(0), 1.0)
     ym, ys = y.mean(0), np.where(y.std(0) > 0, y.std(0), 1.0)

@@ -24,7 +24,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, PRNGKeyArray
 
-from ._checks import require_ints
+from ._checks import check_nonlinear, require_ints
 from ._data import IOData, experiments
 from ._early_stopping import EarlyStopping, TrainingResult
 from ._lm import trainlm
@@ -128,8 +128,7 @@ def nn(
     vexps = experiments(validation) if validation is not None else exps[:1]
     X, T = one_step_data(exps, structure, na, nb, nk)
     Xv, Tv = one_step_data(vexps, structure, na, nb, nk)
-    if nonlinear not in ("all", "outputs"):
-        raise ValueError(f"`nonlinear` must be 'all' or 'outputs'; got {nonlinear!r}")
+    check_nonlinear(nonlinear)
     n_mlp_in = -1
     if nonlinear == "outputs":
         if structure != "narx" or not linear_bypass or na < 1:

@@ -202,8 +202,9 @@ def _decode(spec, arrays, path: Path):
                 f"{sorted(got)}"
             )
         obj = object.__new__(cls)  # the saved values as they are: no converter reruns
-        for name in sorted(later - got):
-            object.__setattr__(obj, name, fields[name].default)
+        for name in sorted(later - got):  # the default as the constructor would store it
+            convert = fields[name].metadata.get("converter", lambda v: v)
+            object.__setattr__(obj, name, convert(fields[name].default))
         for name, s in spec["fields"].items():
             object.__setattr__(obj, name, _decode(s, arrays, path))
         return obj

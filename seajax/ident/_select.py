@@ -119,6 +119,8 @@ state network on the model's output, `nonlinear="outputs"`: any inputs and outpu
 linear in the input), `"full"` (`neural_ss`, the network on the state and the input) and
 `"cascade"` (`nss`: two tanks in series, SISO)."""
 
+_NONLINEAR = {"general": "outputs", "full": "all"}  # the `neural_ss` forms by structure
+
 NSS_MEMBERS = 7
 """How many of the general and full forms' nine candidates (`n_x` 2-4, three starts)
 `select_nss` keeps, best on validation first: the model is the median of their free runs
@@ -143,7 +145,6 @@ def select_nss(train: IOData, validation: IOData, *, key, structure: str = "gene
         cands = [("init", v) for v in ("unit", "steady-state")]
     else:
         cands = [("n_x", n) for n in (2, 3, 4)]
-    nonlinear = "outputs" if structure == "general" else "all"
     errors, models = {}, {}
     keys = jr.split(key, n_starts)
     total, i = len(cands) * n_starts, 0
@@ -156,7 +157,7 @@ def select_nss(train: IOData, validation: IOData, *, key, structure: str = "gene
                 m = nss(train, validation, key=k, init=v, init_samples=init_samples, hidden=8).model
             else:
                 m = neural_ss(train, validation, key=k, n_x=v, init_samples=init_samples,
-                              nonlinear=nonlinear).model  # fmt: skip
+                              nonlinear=_NONLINEAR[structure]).model  # fmt: skip
             models[v, s], errors[v, s] = m, free_run_error(m, validation, init_samples)
     ranked = sorted(errors, key=errors.get)
     if structure == "cascade":
@@ -177,7 +178,8 @@ def nss_orders(m) -> dict:
         return {"structure": "cascade", "n_x": 2, "hidden": int(m.params.bias.shape[1]),
                 "n_params": n_params}  # fmt: skip
     first = members[0]
-    out = {"structure": "general" if first.nonlinear == "outputs" else "full",
+    structure = next(s for s, nl in _NONLINEAR.items() if nl == first.nonlinear)
+    out = {"structure": structure,
            "n_x": max(int(e.n_x) for e in members), "hidden": int(first.params.b1.shape[0]),
            "n_params": n_params}  # fmt: skip
     if isinstance(m, MedianEnsemble):

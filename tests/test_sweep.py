@@ -18,6 +18,7 @@ import seajax
 from seajax import cli
 from seajax._tune.distributed import sweep_swarms
 from seajax._tune.options import PSOOptions
+from tests.helpers import on_all_cpus
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,9 @@ def _free_port():
 
 def _sweep(*args, **kw):
     cmd = [sys.executable, "-m", "seajax.cli", "sweep", "--preset", "paper", *map(str, args)]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    # on every CPU: the processes of a sweep run side by side
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=on_all_cpus, **kw)
 
 
 @pytest.mark.slow

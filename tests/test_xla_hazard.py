@@ -14,6 +14,7 @@ import sys
 import pytest
 
 from seajax._xla import _map_counts
+from tests.helpers import on_all_cpus
 
 SCRIPT = r"""
 import os
@@ -37,9 +38,9 @@ print("ok", float(jnp.abs(jnp.einsum("bij,bj->bi", a, x) - b).max()))
 
 
 def _run(env):
-    return subprocess.run(
-        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=120
-    )
+    # on every CPU: the deadlock needed XLA's threads running side by side
+    return subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
+                          text=True, timeout=120, preexec_fn=on_all_cpus)
 
 
 @pytest.mark.slow

@@ -66,12 +66,11 @@ subspace state space with a noise model, ARMAX by the prediction-error method, a
 """),
     ("code", """
 from seajax import ident
-from seajax.ident._paper import paper_figures, paper_table6
 
-t6 = paper_table6(key=jr.PRNGKey(0), params=params, n_samples=1500 if QUICK else 4000,
+t6 = ident.paper_table6(key=jr.PRNGKey(0), params=params, n_samples=1500 if QUICK else 4000,
                   nn_epochs=100 if QUICK else 3000)
 print(t6.to_markdown())
-figs = paper_figures(t6)
+figs = ident.paper_figures(t6)
 figs["fig7"]
 """),
     ("md", "## 4. Controllability (Eq. 26)"),
@@ -436,10 +435,249 @@ is outside the envelope. Tuning inside the envelope needs the drive itself:
 """),
 ]
 
+NB05 = [
+    ("md", r"""
+# 05 - Co-design of spring, lead screw and controller, inside a safety envelope
+
+The paper picks its springs and motor speeds by hand (Table 2) and tunes the LQR afterwards.
+Here the spring stiffness `k` (10-200 N/mm per spring), the lead of the screw and the LQI
+weights are optimised **together**, by gradient descent through the exact linear closed
+loop and by PSO, under a safety envelope (interaction force, spring deflection, stroke,
+motor speed, force and voltage limits, closed-loop bandwidth). Then the chosen design is
+checked on the nonlinear stepper plant, given an observer for the sensors a bench has
+(motor encoder and spring deflection), discretised at 1 kHz and exported as JSON and as a
+C header. Set `SEAJAX_QUICK=1` for reduced sizes.
+"""),
+    ("code", r"""
+import os
+import time
+from pathlib import Path
+
+import seajax  # first: sets the XLA scheduler flag before JAX starts its backend
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import matplotlib.pyplot as plt
+
+jax.config.update("jax_enable_x64", True)
+QUICK = os.environ.get("SEAJAX_QUICK") == "1"  # CI runs every notebook in quick mode
+print("seajax", seajax.__version__, "| jax", jax.__version__, "| quick mode:", QUICK)
+"""),
+    ("md", r"""
+## The patient group and the task
+
+*Adults after a stroke, body mass about 75 kg, passive-assisted elbow flexion.* Forearm
+mass 2.2 % of body mass (paper Sec. 2.3; paper_notes.md item 9): 1.65 kg. The movement: a slow
+minimum-jerk elbow flexion 30 -> 150 deg in 1.5 s, which the linkage turns into a 30 mm
+stroke of the output plate; the arm is laid on the device at t = 0 (its weight appears
+as a step), and at t = 1.7 s the patient pushes with a spastic 20 N. Limits: a
+conservative 40 N interaction force for a spastic, fragile limb (ISO/TS 15066 allows 160 N
+quasi-static on a healthy lower arm; the default of `SafetyLimits`), 10 mm spring travel,
+bandwidth 1-10 Hz, and the plant's own stroke, speed, force and voltage limits.
+"""),
+    ("code", r"""
+limits = seajax.SafetyLimits(max_interaction_force=40.0)
+dt = 4e-3 if QUICK else 2e-3
+task = seajax.codesign_task(forearm_mass=float(seajax.forearm_mass_from_body(75.0)), stroke=0.03,
+                            duration=1.5, horizon=2.2, dt=dt, limits=limits)
+spasm = seajax.StepLoad(magnitude=20.0, t_step=1.7)
+task = eqx.tree_at(lambda t: t.scenario, task,
+                   seajax.Scenario(reference=task.scenario.reference,
+                                   disturbances=task.scenario.disturbances + (spasm,)))
+evaluate = jax.jit(seajax.evaluate_design)
+base = evaluate(task, task.z0())
+print(f"baseline (50 N/mm, 8 mm lead, Bryson-style LQI): ISE = {float(base.ise):.3e} m^2 s, "
+      f"peak interaction force = {float(base.peak_force):.1f} N, safe = {bool(base.ok)}")
+print({k: round(v, 3) for k, v in base.report.as_dict()["margins"].items()})
+"""),
+    ("md", r"""
+## The paper's four design trials in this task
+
+Table 2 pairs 50/100 N/mm springs with 150/350 rpm motor speeds. In the closed loop the
+motor speed is a limit: `paper_trials` sets `SEAParams.speed_limit` to the trial's speed
+and runs the same baseline LQI at the trial's stiffness. With an 8 mm lead the 30 mm
+movement needs about 250 rpm at its peak, so the two 150 rpm trials leave the envelope
+(flagged, never reported as acceptable).
+"""),
+    ("code", r"""
+trials = seajax.paper_trials(task)
+for i in range(4):
+    m = np.asarray(trials.margins[i])
+    bad = [n for n, v in zip(seajax.CONSTRAINTS, m) if v < 0]
+    print(f"trial {i + 1}: k = {float(trials.stiffness[i]) / 1e3:.0f} N/mm, {float(trials.speed_rpm[i]):.0f} rpm: "
+          f"ISE = {float(trials.ise[i]):.3e} m^2 s, peak force = {float(trials.peak_force[i]):.1f} N, "
+          f"safe = {bool(trials.ok[i])} {bad}")
+"""),
+    ("md", r"""
+## Gradient co-design (optax Adam through the closed loop) and PSO
+
+The cost is $\ln \mathrm{ISE} + w \sum_i \max(0, -m_i)^2$ over the 8 design numbers
+(stiffness, lead, five log-Q weights, log R). Adam differentiates through the Riccati
+solve (implicit gradients), the exact first-order-hold closed loop and the safety margins
+(bandwidth by an implicit Newton step). The PSO is seajax's issue-4 swarm (`seajax.pso`),
+run on the same cost.
+"""),
+    ("code", r"""
+t0 = time.perf_counter()
+opt = jax.jit(lambda z: seajax.optimise_codesign(task, z, n_steps=40 if QUICK else 300, learning_rate=0.05))
+best = opt(task.z0())
+print(f"Adam: {time.perf_counter() - t0:.1f} s (with compile)")
+t0 = time.perf_counter()
+swarm = seajax.pso_codesign(task, key=jax.random.key(0), n_particles=8 if QUICK else 20,
+                            n_iters=5 if QUICK else 60)
+print(f"PSO: {time.perf_counter() - t0:.1f} s (with compile)")
+for name, r in (("Adam", best), ("PSO", swarm)):
+    print(f"{name}: k = {float(r.stiffness) / 1e3:.1f} N/mm, lead = {float(r.lead) * 1e3:.2f} mm, "
+          f"ISE = {float(r.evaluation.ise):.3e} m^2 s, peak force = {float(r.evaluation.peak_force):.1f} N, "
+          f"safe = {bool(r.ok)}, log10 diag Q = {np.round(np.log10(np.diag(np.asarray(r.Q))), 2)}, "
+          f"log10 R = {float(np.log10(r.R[0, 0])):.2f}")
+fig, ax = plt.subplots(figsize=(5, 3))
+ax.plot(np.asarray(best.history), label="Adam (cost per step)")
+ax.plot(np.asarray(swarm.history), label="PSO (best per iteration)")
+ax.set(xlabel="iteration", ylabel="cost", title="co-design cost"); ax.legend(); plt.show()
+"""),
+    ("md", r"""
+## The Pareto front: stiffness vs tracking error vs peak interaction force
+
+For each stiffness on a grid and each interaction-force cap, Adam optimises lead and
+weights (one `vmap` over the whole grid). Safe designs that no other safe design beats
+in stiffness, ISE and peak force together form the front; the paper's trials are the
+blue diamonds (safe) and red squares (outside the envelope), the chosen Adam design the
+star.
+"""),
+    ("code", r"""
+ks = jnp.array([10e3, 50e3, 200e3]) if QUICK else jnp.array([10e3, 25e3, 50e3, 100e3, 150e3, 200e3])
+caps = jnp.array([32.0, 40.0]) if QUICK else jnp.array([30.0, 33.0, 40.0])
+t0 = time.perf_counter()
+front = seajax.pareto_sweep(task, ks, caps, n_steps=15 if QUICK else 100, learning_rate=0.1)
+print(f"{ks.size * caps.size} co-designs in {time.perf_counter() - t0:.1f} s")
+print(f"{'k N/mm':>7} {'cap N':>6} {'lead mm':>8} {'ISE m^2 s':>10} {'F_peak N':>8}  safe pareto")
+for r in front.rows():
+    print(f"{r['k_N_per_mm']:7.0f} {r['cap_N']:6.0f} {r['lead_mm']:8.2f} {r['ise_m2s']:10.3e} "
+          f"{r['peak_force_N']:8.1f}  {r['ok']!s:5} {r['pareto']}")
+"""),
+    ("code", r"""
+fig = seajax.pareto_figure(front, trials, chosen=(float(best.stiffness), float(best.evaluation.ise),
+                                                  float(best.evaluation.peak_force)))
+fig
+"""),
+    ("md", r"""
+## The chosen design on the nonlinear stepper plant (diffrax)
+
+The sweep used the exact linear loop. The chosen design is now run on the stepper +
+lead screw plant in commutated torque mode (current loop, back-emf, detent torque,
+speed limiter, end stops; force saturated at the stall force) through the one diffrax
+adapter, with the same safety envelope.
+"""),
+    ("code", r"""
+t0 = time.perf_counter()
+on_stepper = seajax.check_on_stepper(task, best.z, rtol=1e-6, atol=1e-9)
+print(f"stepper check: {time.perf_counter() - t0:.1f} s")
+print(f"linear: ISE = {float(best.evaluation.ise):.3e}, peak force = {float(best.evaluation.peak_force):.2f} N")
+print(f"stepper: ISE = {float(on_stepper.ise):.3e}, peak force = {float(on_stepper.peak_force):.2f} N, "
+      f"safe = {bool(on_stepper.ok)}, violations = {on_stepper.report.violations}")
+"""),
+    ("md", r"""
+## An observer for the sensors a bench has: LQG
+
+Only the motor encoder ($x_1$) and the spring deflection ($x_1 - x_2$) are measured
+(`output_matrices("deflection")`). `seajax.lqe` (python-control's convention) gives the
+Kalman gain; the LQG loop runs on the linear plant and on the stepper plant, with
+sensor noise.
+"""),
+    ("code", r"""
+p_best, Q_best, R_best = task.design(best.z)
+lqg = seajax.sea_lqg(p_best, Q_best, R_best)
+print("estimator poles (rad/s):", np.round(np.sort_complex(lqg.estimator.E), 1))
+ts_l = task.ts
+noise = jnp.asarray(np.random.default_rng(0).normal(size=(ts_l.shape[0], 2)) * np.array([1e-6, 5e-6]))
+lin = seajax.lqg_closed_loop(p_best, lqg, task.scenario, ts_l, sensor_noise=noise)
+stp = seajax.lqg_closed_loop(p_best, lqg, task.scenario, ts_l, model="stepper", sensor_noise=noise,
+                             rtol=1e-6, atol=1e-9)
+fig, axs = plt.subplots(1, 2, figsize=(10, 3.2))
+axs[0].plot(ts_l, 1e3 * np.asarray(lin.loop.r), "k--", label="reference")
+axs[0].plot(ts_l, 1e3 * np.asarray(lin.loop.x[:, 2]), label="LQG, linear plant")
+axs[0].plot(ts_l, 1e3 * np.asarray(stp.loop.x[:, 2]), label="LQG, stepper plant")
+axs[0].set(xlabel="t (s)", ylabel="x2 (mm)"); axs[0].legend()
+axs[1].plot(ts_l, np.asarray(stp.loop.interaction_force), label="interaction force (stepper)")
+axs[1].axhline(40, color="r", ls=":", label="limit"); axs[1].set(xlabel="t (s)", ylabel="N"); axs[1].legend()
+plt.show()
+lm_best = seajax.linear_model(p_best, include_rotor=True)
+A_lqg, B_lqg = seajax.lqg_matrices(lm_best.A, lm_best.B_control, lm_best.B_disturbance, lqg)
+cl_lqg = (A_lqg, B_lqg[:, 0], jnp.zeros(A_lqg.shape[0]).at[2].set(1.0))
+print("LQG closed loop: slowest pole", round(float(np.max(np.linalg.eigvals(np.asarray(A_lqg)).real)), 1), "rad/s")
+for name, r in (("linear", lin), ("stepper", stp)):
+    rep = seajax.safety_report(r.loop, p_best, limits=limits, u_command=r.u_command, closed_loop=cl_lqg)
+    print(f"{name}: ISE = {float(seajax.ise(ts_l, r.loop.error)):.3e} m^2 s, "
+          f"max |x2 estimate error| = {1e3 * float(jnp.max(jnp.abs(r.estimation_error[:, 2]))):.3f} mm, "
+          f"safe = {bool(rep.ok)} {rep.violations}")
+"""),
+    ("md", r"""
+## A deployable 1 kHz controller: JSON and a C header
+
+`discretize_lqg` discretises (ZOH) and designs `dlqr` (with the integrator the C code
+runs) and `dlqe` at 1 kHz. The exported controller, read back from JSON, is simulated by
+sample-and-hold on the continuous plant and compared with seajax's own discrete loop.
+"""),
+    ("code", r"""
+ctrl_d = seajax.discretize_lqg(p_best, Q_best, R_best, dt=1e-3, limits=limits)
+import tempfile
+out = Path(tempfile.mkdtemp(prefix="seajax05_"))  # exports go to a temporary folder
+seajax.export_json(ctrl_d, out / "sea_controller.json", metadata={"notebook": "05_codesign"})
+header = seajax.export_c_header(ctrl_d, out / "seajax_controller.h")
+loaded = seajax.load_json(out / "sea_controller.json")
+n = int(round(float(task.ts[-1]) / 1e-3))
+design = seajax.discrete_closed_loop(p_best, loaded, task.scenario, n)
+cont = seajax.discrete_closed_loop(p_best, loaded, task.scenario, n, model="linear", method="exact", substeps=10)
+step_sc = seajax.Scenario(reference=seajax.StepReference(amplitude=0.01, t_step=0.05),
+                          disturbances=(seajax.StepLoad(magnitude=10.0, t_step=0.5),))
+d2 = seajax.discrete_closed_loop(p_best, loaded, step_sc, 800)
+c2 = seajax.discrete_closed_loop(p_best, loaded, step_sc, 800, model="linear")  # diffrax between samples
+print(f"piecewise-constant inputs, diffrax plant vs discrete loop: max |dx2| = "
+      f"{float(jnp.max(jnp.abs(c2.loop.x[:, 2] - d2.loop.x[:, 2]))):.2e} m")
+print(f"continuous forearm load, plant vs discrete loop: max |dx2| = "
+      f"{float(jnp.max(jnp.abs(cont.loop.x[:, 2] - design.loop.x[:, 2]))):.2e} m "
+      f"(of a {1e3 * float(jnp.max(design.loop.r)):.0f} mm stroke)")
+cont_cl = seajax.lqg_closed_loop(p_best, lqg, task.scenario, jnp.asarray(design.loop.ts))
+print(f"1 kHz discrete LQG vs continuous LQG: max |dx2| = "
+      f"{float(jnp.max(jnp.abs(cont_cl.loop.x[:, 2] - cont.loop.x[:, 2]))):.2e} m")
+t0 = time.perf_counter()
+n_s = 300 if QUICK else 1000
+on_step = seajax.discrete_closed_loop(p_best, loaded, task.scenario, n_s, model="stepper", rtol=1e-7, atol=1e-10)
+print(f"exported 1 kHz controller on the stepper plant ({n_s} samples, {time.perf_counter() - t0:.1f} s): "
+      f"max |dx2| vs the discrete design loop = {float(jnp.max(jnp.abs(on_step.loop.x[:, 2] - design.loop.x[:n_s + 1, 2]))):.2e} m")
+rep_d = seajax.safety_report(on_step.loop, p_best, limits=limits, u_command=on_step.u_command)
+print("safety on the stepper:", bool(rep_d.ok), rep_d.violations)
+print("\n".join(header.read_text().splitlines()[13:40]))
+"""),
+    ("code", r"""
+import shutil, subprocess
+if shutil.which("gcc"):
+    main = out / "main.c"
+    main.write_text('#include <stdio.h>\n#include "seajax_controller.h"\n'
+                    'int main(void) { seajax_state s; double y[2] = {1e-3, 2e-4}; seajax_init(&s);\n'
+                    'printf("%.17g\\n", seajax_step(&s, y, 0.01)); return 0; }\n')
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", str(main), "-o", str(out / "main")], check=True)
+    u_c = float(subprocess.run([str(out / "main")], capture_output=True, text=True, check=True).stdout)
+    _, u_py, _ = loaded.step(loaded.initial_state(), jnp.array([1e-3, 2e-4]), 0.01)
+    print(f"C step: u = {u_c:.12g} N, Python step: u = {float(u_py):.12g} N, difference {abs(u_c - float(u_py)):.1e} N")
+"""),
+    ("md", r"""
+## Summary
+
+The safety flag travels with every result: `CoDesignResult.ok`, `ParetoFront.ok`,
+`TrialPoints.ok`, `SafetyReport.violations`, and `select_safe` refuses to return a
+violating design silently. The numbers printed above are this run's; the issue-7
+report quotes them.
+"""),
+]
+
 NOTEBOOKS = {
     "01_paper_reproduced": NB01,
     "02_gradient_tuning": NB02,
     "03_pso_sweeps": NB03,
     "04_measured_identification": NB04,
+    "05_codesign": NB05,
     "06_identified_pipeline": NB06,
 }

@@ -48,3 +48,39 @@ def test_markdown_links_resolve():
             if "://" in target:
                 continue
             assert (md.parent / target).exists(), f"{md.name}: link {target} does not resolve"
+
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+_PRIVATE = re.compile(r"\bseajax(?:\.\w+)*\._(?!_)\w+")  # `seajax.x._y`, not `__version__`
+
+
+def _code_cells(path):
+    import nbformat
+
+    return [c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebooks_use_public_names_only(path):
+    private = [m.group(0) for src in _code_cells(path) for m in _PRIVATE.finditer(src)]
+    assert not private, f"{path.name} uses private names: {private}"
+    assert _PRIVATE.search("from seajax.ident._paper import paper_table6")  # the rule bites
+    assert not _PRIVATE.search("print(seajax.__version__, seajax.ident.arx)")
+
+
+def test_every_notebook_is_built_from_its_cell_sources():
+    # notebooks/_build.py builds each notebook from notebooks/_cells.py: the two agree
+    import sys
+
+    import nbformat
+
+    sys.path.insert(0, str(ROOT / "notebooks"))
+    try:
+        from _cells import NOTEBOOKS as SOURCES
+    finally:
+        sys.path.remove(str(ROOT / "notebooks"))
+    assert sorted(SOURCES) == [p.stem for p in NOTEBOOKS]
+    for path in NOTEBOOKS:
+        cells = nbformat.read(path, as_version=4).cells
+        want = [("md" if c.cell_type == "markdown" else "code", c.source) for c in cells]
+        assert [(k, s.strip("\n")) for k, s in SOURCES[path.stem]] == want, path.name

@@ -18,8 +18,9 @@ def test_there_are_notebooks():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs(path, monkeypatch):
+def test_notebook_runs(path, monkeypatch, tmp_path):
     monkeypatch.setenv("SEAJAX_QUICK", "1")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # the notebooks' exports: nothing left behind
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
     assert any(c.cell_type == "code" and c.get("outputs") for c in nb.cells), (

@@ -29,12 +29,15 @@ def _pin_this_worker() -> None:
     than each pinned to a core of its own (DESIGN.md, "The test suite's time"). A worker's
     subprocesses (notebooks, command lines) inherit its share; a test that needs the whole
     machine starts its subprocesses with `tests.helpers.on_all_cpus`. Nothing changes for
-    a single process, where the platform has no affinity, or with fewer CPUs than workers.
+    a single process, where the platform has no affinity, or with fewer CPUs than workers;
+    `SEAJAX_TESTS_PIN=0` leaves every worker on every CPU.
     """
     worker = os.environ.get("PYTEST_XDIST_WORKER", "")
     count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
     if not worker.startswith("gw") or count < 2 or not hasattr(os, "sched_setaffinity"):
         return
+    if os.environ.get("SEAJAX_TESTS_PIN", "1").strip().lower() in ("0", "false", "no", "off"):
+        return  # every worker on every CPU, as before
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < count:
         return

@@ -13,6 +13,7 @@ import scipy.linalg as sl
 
 import seajax
 from seajax._linalg.solve import lu_inverse, pivots_to_permutation
+from tests.helpers import on_all_cpus
 
 P_SEA = seajax.SEAParams()
 _LM = seajax.linear_model(P_SEA)
@@ -172,8 +173,9 @@ def test_sharded_over_two_host_devices_equals_one_device():
         print(float(np.max(np.abs(K2 - K1) / np.abs(K1))))
         """
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, check=True
+    out = subprocess.run(  # on every CPU: the two devices run side by side
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, check=True,
+        preexec_fn=on_all_cpus,
     )
     assert float(out.stdout.strip().splitlines()[-1]) < 1e-13
 

@@ -16,6 +16,7 @@ from pyswarms.single import GlobalBestPSO
 
 import seajax
 from seajax._tune.swarm import _apply_bounds
+from tests.helpers import on_all_cpus
 
 
 def sphere(x):
@@ -209,8 +210,9 @@ def test_sharded_over_two_host_devices_in_subprocess():
     env["XLA_FLAGS"] = (
         env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     ).strip()
-    out = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    out = subprocess.run(  # on every CPU: the two devices run side by side
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300,
+        preexec_fn=on_all_cpus,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "OK 2" in out.stdout

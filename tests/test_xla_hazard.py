@@ -223,7 +223,8 @@ def test_seajax_flags_and_xla_default_agree(tmp_path):
     for name, (extra, flags) in runs.items():
         path = tmp_path / f"{name}.npy"
         out = subprocess.run([sys.executable, "-c", AGREE_SCRIPT, str(path)],
-                             env={**base, **extra}, capture_output=True, text=True, timeout=300)
+                             env={**base, **extra}, capture_output=True, text=True, timeout=300,
+                             preexec_fn=on_all_cpus)  # XLA's default: products on every CPU
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.split()[:2] == [str(f) for f in flags], (name, out.stdout)
         outs[name] = np.load(path)

@@ -26,7 +26,8 @@ def _pin_this_worker() -> None:
     XLA's CPU runtime and Eigen size their thread pools to the CPUs a process may use, and
     their extra threads took turns with the other worker's main thread: two test
     processes side by side on 2 cores, each free to use both, finished about 9 % later
-    than each pinned to a core of its own (DESIGN.md, "The test suite's time"). A worker's
+    than each pinned to a core of its own (whole runs: within their spread; DESIGN.md,
+    "The test suite's time"). A worker's
     subprocesses (notebooks, command lines) inherit its share; a test that needs the whole
     machine starts its subprocesses with `tests.helpers.on_all_cpus`. Nothing changes for
     a single process, where the platform has no affinity, or with fewer CPUs than workers;

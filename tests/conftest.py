@@ -18,36 +18,9 @@ import os
 import shutil
 import tempfile
 
+from tests._cpus import pin_this_worker  # no JAX: before the flags below
 
-def _pin_this_worker() -> None:
-    """Give each xdist worker its own share of the CPUs, before JAX's backend starts.
-
-    A test process is single-threaded most of the time (tracing, XLA's compiler), but
-    XLA's CPU runtime and Eigen size their thread pools to the CPUs a process may use, and
-    their extra threads took turns with the other worker's main thread: two test
-    processes side by side on 2 cores, each free to use both, finished about 9 % later
-    than each pinned to a core of its own (whole runs: within their spread; DESIGN.md,
-    "The test suite's time"). A worker's
-    subprocesses (notebooks, command lines) inherit its share; a test that needs the whole
-    machine starts its subprocesses with `tests.helpers.on_all_cpus`. Nothing changes for
-    a single process, where the platform has no affinity, or with fewer CPUs than workers;
-    `SEAJAX_TESTS_PIN=0` leaves every worker on every CPU.
-    """
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
-    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
-    if not worker.startswith("gw") or count < 2 or not hasattr(os, "sched_setaffinity"):
-        return
-    if os.environ.get("SEAJAX_TESTS_PIN", "1").strip().lower() in ("0", "false", "no", "off"):
-        return  # every worker on every CPU, as before
-    cpus = sorted(os.sched_getaffinity(0))
-    if len(cpus) < count:
-        return
-    i = int(worker[2:]) % count
-    os.environ.setdefault("SEAJAX_TESTS_ALL_CPUS", ",".join(map(str, cpus)))
-    os.sched_setaffinity(0, cpus[i * len(cpus) // count:(i + 1) * len(cpus) // count])
-
-
-_pin_this_worker()
+pin_this_worker()  # each xdist worker on its own CPUs (tests/_cpus.py)
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ and "PYTEST_XDIST_WORKER" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="seajax-tests-jax-cache-")

@@ -8,26 +8,12 @@ diff. Use these instead of bare `np.allclose` / `jnp.allclose`.
 from __future__ import annotations
 
 import contextlib
-import os
 
 import jax
 import numpy as np
 
 __all__ = ["assert_close", "assert_rel_close", "assert_trees_equal", "rel_error",
-           "most_optimizations_disabled", "on_all_cpus"]
-
-
-_ALL_CPUS = frozenset(int(c) for c in os.environ.get("SEAJAX_TESTS_ALL_CPUS", "").split(",") if c)
-
-
-def on_all_cpus() -> None:
-    """For `subprocess`'s `preexec_fn`: the child may use every CPU of the machine, not
-    only the share of the test worker that starts it (tests/conftest.py pins each xdist
-    worker to its own CPUs). For tests whose subject is concurrency: processes that run
-    side by side, or XLA's threads scheduling calls at the same time. It makes one system
-    call and takes no lock, as code between `fork` and `exec` must."""
-    if _ALL_CPUS:
-        os.sched_setaffinity(0, _ALL_CPUS)
+           "most_optimizations_disabled"]
 
 
 @contextlib.contextmanager

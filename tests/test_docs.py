@@ -64,8 +64,12 @@ def _code_cells(path):
 def test_notebooks_use_public_names_only(path):
     private = [m.group(0) for src in _code_cells(path) for m in _PRIVATE.finditer(src)]
     assert not private, f"{path.name} uses private names: {private}"
-    assert _PRIVATE.search("from seajax.ident._paper import paper_table6")  # the rule bites
-    assert not _PRIVATE.search("print(seajax.__version__, seajax.ident.arx)")
+
+
+def test_the_private_name_rule_bites():
+    assert _PRIVATE.search("from seajax.ident._paper import paper_table6")
+    assert _PRIVATE.search("seajax._design.safety.CONSTRAINTS")
+    assert not _PRIVATE.search("print(seajax.__version__, seajax.ident.arx, seajax.CONSTRAINTS)")
 
 
 def test_every_notebook_is_built_from_its_cell_sources():

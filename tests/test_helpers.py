@@ -37,25 +37,47 @@ def test_trees_equal_is_bitwise():
         assert_trees_equal(a, {"x": np.array([1.0 + 2**-52, np.nan]), "y": (np.int32(3),)})
 
 
-def test_each_worker_has_its_own_cpus_and_on_all_cpus_gives_a_child_every_cpu():
-    # tests/conftest.py pins each xdist worker to its share of the CPUs
+
+def test_each_worker_gets_an_equal_share_of_the_cpus_or_none():
+    from tests._cpus import worker_cpus
+
+    assert [worker_cpus(f"gw{i}", 2, [0, 1]) for i in range(2)] == [[0], [1]]
+    assert [worker_cpus(f"gw{i}", 2, [0, 1, 2, 3]) for i in range(2)] == [[0, 1], [2, 3]]
+    assert [worker_cpus(f"gw{i}", 2, [4, 5, 6]) for i in range(2)] == [[4], [5, 6]]
+    assert worker_cpus("gw0", 2, [0]) is None  # fewer CPUs than workers
+    assert worker_cpus("gw0", 1, [0, 1]) is None  # one worker
+    assert worker_cpus("main", 2, [0, 1]) is None  # not an xdist worker
+    assert worker_cpus("gw1", 2, [0, 1], pin=" Off ") is None  # SEAJAX_TESTS_PIN=0
+    assert worker_cpus("gw1", 2, [0, 1], pin="1") == [1]
+
+
+def test_on_all_cpus_gives_a_child_every_cpu_its_pinned_parent_had():
+    # a pinned parent (a child of this test, on its first CPU) starts one grandchild as
+    # it is and one through `on_all_cpus`
     import os
     import subprocess
     import sys
+    from pathlib import Path
 
-    from helpers import on_all_cpus
+    every = sorted(os.sched_getaffinity(0))
+    code = f"""
+import os, subprocess, sys
+from tests import _cpus
+_cpus._ALL_CPUS = frozenset({every!r})
+os.sched_setaffinity(0, {{{every[0]}}})
+child = [sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"]
+for fn in (None, _cpus.on_all_cpus):
+    print(subprocess.run(child, capture_output=True, text=True, check=True,
+                         preexec_fn=fn).stdout.strip())
+"""
+    root = str(Path(__file__).resolve().parents[1])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=root).stdout.split("\n")
+    assert out[:2] == [str(every[:1]), str(every)], out
+    # and this process, if it is a pinned xdist worker, holds just its share
+    from tests._cpus import _ALL_CPUS, worker_cpus
 
-    every = os.environ.get("SEAJAX_TESTS_ALL_CPUS")
-    if not every:
-        pytest.skip("not pinned: one process, no CPU affinity, or fewer CPUs than workers")
-    every = sorted(int(c) for c in every.split(","))
-    n = int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
-    mine = sorted(os.sched_getaffinity(0))
-    assert set(mine) < set(every) and len(every) // n <= len(mine) <= -(-len(every) // n)
-    code = "import os; print(sorted(os.sched_getaffinity(0)))"
-    child = [sys.executable, "-c", code]
-    inherited = subprocess.run(child, capture_output=True, text=True, check=True)
-    assert inherited.stdout.strip() == str(mine)
-    freed = subprocess.run(child, capture_output=True, text=True, check=True,
-                           preexec_fn=on_all_cpus)
-    assert freed.stdout.strip() == str(every)
+    if _ALL_CPUS:
+        share = worker_cpus(os.environ["PYTEST_XDIST_WORKER"],
+                            int(os.environ["PYTEST_XDIST_WORKER_COUNT"]), sorted(_ALL_CPUS))
+        assert sorted(os.sched_getaffinity(0)) == share

@@ -13,7 +13,7 @@ import scipy.linalg as sl
 
 import seajax
 from seajax._linalg.solve import lu_inverse, pivots_to_permutation
-from tests.helpers import on_all_cpus
+from tests._cpus import on_all_cpus
 
 P_SEA = seajax.SEAParams()
 _LM = seajax.linear_model(P_SEA)

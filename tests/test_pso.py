@@ -16,7 +16,7 @@ from pyswarms.single import GlobalBestPSO
 
 import seajax
 from seajax._tune.swarm import _apply_bounds
-from tests.helpers import on_all_cpus
+from tests._cpus import on_all_cpus
 
 
 def sphere(x):

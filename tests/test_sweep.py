@@ -18,7 +18,7 @@ import seajax
 from seajax import cli
 from seajax._tune.distributed import sweep_swarms
 from seajax._tune.options import PSOOptions
-from tests.helpers import on_all_cpus
+from tests._cpus import on_all_cpus
 
 
 @pytest.fixture(scope="module")

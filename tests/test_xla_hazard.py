@@ -14,7 +14,7 @@ import sys
 import pytest
 
 from seajax._xla import _map_counts
-from tests.helpers import on_all_cpus
+from tests._cpus import on_all_cpus
 
 SCRIPT = r"""
 import os

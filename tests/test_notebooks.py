@@ -9,7 +9,14 @@ from nbclient import NotebookClient
 
 pytestmark = pytest.mark.slow  # the full suite runs these; the fast tier skips them
 
-NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
+# Run last: the notebooks whose programs `test_cli.py`'s commands compile too (the quick
+# reproduction and `seajax tune`, about 20 s and 6 s of compilation at the suite's level),
+# which by then the other xdist worker has run (tests/conftest.py, LONGEST_FIRST), so
+# that they load those programs from the suite's shared cache instead of compiling them
+# at the same time as the command.
+_LAST = ("01_paper_reproduced", "06_identified_pipeline")
+NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"),
+                   key=lambda p: (p.stem in _LAST, p.stem))
 
 
 def test_there_are_notebooks():

@@ -214,8 +214,10 @@ def test_seajax_flags_and_xla_default_agree(tmp_path):
     serial_known = serial_dots_wanted({})
     ours = ("XLA_FLAGS", "SEAJAX_FAST_COMPILE", "SEAJAX_SERIAL_DOTS")
     base = {k: v for k, v in os.environ.items() if k not in ours}
-    base["SEAJAX_CACHE_DIR"] = "off"
-    base.pop("JAX_COMPILATION_CACHE_DIR", None)
+    # the suite's shared cache, if any (JAX keys a program by the flags it was compiled
+    # with: each configuration compiles its own; the first, the suite's own flags at
+    # XLA's default level, is then loaded by the next test instead of compiled again)
+    base["SEAJAX_CACHE_DIR"] = "off"  # never the per-user folder
     runs = {"fast": ({"SEAJAX_FAST_COMPILE": "1"}, (fast_known, serial_known)),
             "seajax": ({}, (False, serial_known)),
             "xla": ({"SEAJAX_SERIAL_DOTS": "0"}, (False, False))}  # fmt: skip

@@ -25,11 +25,18 @@ def task():
     return pso_lqr_task(plant="stepper")
 
 
+# One jitted function each, shared by the tests: a task's arrays are traced, so tasks of
+# one structure and arguments of one shape reuse one compiled program. These programs
+# check values at run time (a callback), which JAX's persistent cache never stores: a
+# function jitted anew in each call (a `lambda` in a loop) was compiled anew each time.
+_fitness_batch = eqx.filter_jit(lambda t, P: t.fitness_batch(P))
+_evaluate = eqx.filter_jit(lambda t, p: t.evaluate(p))
+_evaluate_batch = eqx.filter_jit(lambda t, P: t.evaluate_batch(P))
+_adaptive = eqx.filter_jit(lambda t, k: t.simulate(k, method="diffrax", rtol=1e-10, atol=1e-13))
+
+
 def _reference_cost(task, K):
-    res = eqx.filter_jit(
-        lambda t, k: t.simulate(k, method="diffrax", rtol=1e-10, atol=1e-13)
-    )(task, K)
-    return float(task.cost_of(res))
+    return float(task.cost_of(_adaptive(task, K)))
 
 
 def test_the_task_on_the_drive(task):
@@ -56,7 +63,7 @@ SAFE_LOG_DIAG = [0.12991606, 0.69978968, 0.85834138, 2.21606206, 5.78726766, 2.7
 def test_fast_fitness_against_the_adaptive_reference(par, p):
     """RK4 in lock step (0.1 ms) against Tsit5 at rtol 1e-10 on the same sampled loop."""
     task = pso_lqr_task(plant="stepper", parametrisation=par)
-    J = float(eqx.filter_jit(lambda t, P: t.fitness_batch(P))(task, jnp.array([p]))[0])
+    J = float(_fitness_batch(task, jnp.array([p]))[0])
     K = task.design.gain(jnp.array(p)).K
     assert_close(J, _reference_cost(task, K), rtol=1e-4, atol=0)
 
@@ -64,7 +71,7 @@ def test_fast_fitness_against_the_adaptive_reference(par, p):
 @pytest.mark.slow
 def test_the_safe_design_is_safe():
     task = pso_lqr_task(plant="stepper", parametrisation="log_diag")
-    J, m, ok = eqx.filter_jit(lambda t, p: t.evaluate(p))(task, jnp.array(SAFE_LOG_DIAG))
+    J, m, ok = _evaluate(task, jnp.array(SAFE_LOG_DIAG))
     assert bool(ok) and np.all(np.asarray(m) >= 0), np.asarray(m)
 
 
@@ -74,7 +81,7 @@ def test_fast_fitness_accuracy_over_the_safe_region():
     envelope has its lock-step cost within 1e-4 of the adaptive reference."""
     t = pso_lqr_task(plant="stepper", parametrisation="log_diag")
     P = jnp.array(SAFE_LOG_DIAG) + 0.3 * jr.normal(jr.PRNGKey(7), (12, 6))
-    J, m, ok = eqx.filter_jit(lambda t, P: t.evaluate_batch(P))(t, P)
+    J, m, ok = _evaluate_batch(t, P)
     sol = t.design.gains_batch(P)
     checked = 0
     for i in np.nonzero(np.asarray(ok) & np.all(np.asarray(m) >= 0, axis=1))[0]:
@@ -88,9 +95,9 @@ def test_lockstep_equals_the_engine(task):
     """`evaluate_batch` (lock step, particles last) and `evaluate` (the engine, one
     particle) are the same loop: cost and margins agree to rounding."""
     P = jnp.array([[10.0, 10.0], [3.0, 60.0], [30.0, 20.0]])
-    J, m, ok = eqx.filter_jit(lambda t, P: t.evaluate_batch(P))(task, P)
+    J, m, ok = _evaluate_batch(task, P)
     for i in range(P.shape[0]):
-        J1, m1, ok1 = eqx.filter_jit(lambda t, p: t.evaluate(p))(task, P[i])
+        J1, m1, ok1 = _evaluate(task, P[i])
         assert bool(ok1) == bool(ok[i])
         # the designs differ by the sweep's unpolished gain (~1e-9 relative)
         assert_close(float(J[i]), float(J1), rtol=1e-7, atol=0)
@@ -103,11 +110,11 @@ def test_lockstep_with_a_patient_equals_the_engine():
     t = pso_lqr_task(plant="stepper", patient=patient)
     assert not t.weight_only
     P = jnp.array([[10.0, 10.0]])
-    J, m, _ = eqx.filter_jit(lambda t, P: t.evaluate_batch(P))(t, P)
-    J1, m1, _ = eqx.filter_jit(lambda t, p: t.evaluate(p))(t, P[0])
+    J, m, _ = _evaluate_batch(t, P)
+    J1, m1, _ = _evaluate(t, P[0])
     assert_close(float(J[0]), float(J1), rtol=1e-7, atol=0)
     # the limb changes the dynamics: another cost than the paper's patient
-    J0 = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(pso_lqr_task(plant="stepper"), P)
+    J0 = _fitness_batch(pso_lqr_task(plant="stepper"), P)
     assert abs(float(J0[0]) - float(J[0])) > 1e-3 * float(J[0])
 
 
@@ -120,7 +127,7 @@ def test_fitness_batch_vmaps_over_patients():
         lambda t, pats, P: jax.vmap(lambda q: t.with_patient(q).fitness_batch(P))(pats))
     out = f(t, pats, P)
     assert out.shape == (3, 2) and np.all(np.isfinite(out))
-    one = eqx.filter_jit(lambda t, P: t.fitness_batch(P))(
+    one = _fitness_batch(
         t.with_patient(jax.tree_util.tree_map(lambda x: x[1], pats)), P)
     assert_close(np.asarray(out[1]), np.asarray(one), rtol=1e-12, atol=0)
 

@@ -248,7 +248,7 @@ LQR -> PSO -> evaluation for one `SEAParams`; `jax.vmap` batches it. Below: a ba
 designs in one compiled call against the same designs one by one.
 """),
     ("code", """
-n = 8 if QUICK else 64
+n = 4 if QUICK else 64
 designs = jax.vmap(lambda k, m: seajax.SEAParams(k=k, m1=m))(
     jnp.linspace(20e3, 150e3, n), jnp.linspace(0.15, 0.3, n))
 keys = jr.split(jr.PRNGKey(2), n)
@@ -306,7 +306,7 @@ ARX on both.
 """),
     ("code", """
 study = ident.cascaded_tanks_study(key=jr.PRNGKey(0), n_seeds=1 if QUICK else 3,
-                                   epochs=60 if QUICK else None)
+                                   epochs=30 if QUICK else None)
 print(f"{'family':8s} {'validation RMSE (V)':>20s} {'test RMSE (V)':>14s} {'test fit %':>11s}")
 for fam in ("arx", "armax", "n4sid", "nn", "nss"):
     r = study[fam]

@@ -44,31 +44,6 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
-
-# At the reduced level XLA's CPU backend compiles a program faster as one LLVM module than
-# split into parts for code generation on parallel threads, which a worker on one CPU
-# (tests/_cpus.py) cannot use anyway: the paper's PSO task and a saturated closed loop
-# compiled 14 % faster on one CPU, 10 % on two (DESIGN.md, "The test suite's time"). At
-# XLA's default level the split pays off (a quarter faster on two CPUs), but the tests
-# marked `xla_default` compile a small part of the suite's programs. A flag XLA does not
-# know aborts the process: only on the jaxlib releases it was measured on.
-_SPLIT_FLAG = "--xla_cpu_parallel_codegen_split_count=1"
-_SPLIT_JAXLIB = ("0.10.",)
-
-
-def _jaxlib_version() -> str:
-    from importlib import metadata
-
-    try:
-        return metadata.version("jaxlib")
-    except metadata.PackageNotFoundError:
-        return ""
-
-
-if (os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in ("1", "true", "yes", "on")
-        and "xla_cpu_parallel_codegen_split_count" not in os.environ["XLA_FLAGS"]
-        and _jaxlib_version().startswith(_SPLIT_JAXLIB)):
-    os.environ["XLA_FLAGS"] += " " + _SPLIT_FLAG
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import jax  # noqa: E402

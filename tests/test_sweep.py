@@ -131,9 +131,10 @@ def _sweep(*args, **kw):
 def test_two_processes_equal_one_and_resume_after_a_kill(tmp_path):
     """At XLA's default optimisation the commands' PSO runs about 5x faster than at the
     suite's reduced level (tests/conftest.py) and compiles once for all six processes
-    (the suite's shared cache): the test takes about half as long. A process computes one
-    group of two swarms per chunk (0.7 s at 3,000 iterations here): the time that process
-    1 has between its first chunk and its last, in which it must be killed."""
+    (the suite's shared cache): the test takes a quarter less time (DESIGN.md, "The test
+    suite's time"). A process computes one group of two swarms per chunk (about 0.7 s at
+    3,000 iterations here): after its first chunk process 1 has two chunks' time, about
+    1.4 s, in which it must be killed."""
     # 12 swarms in 3 chunks of 4, two swarms folded into one fitness batch per call
     common = ["--swarms", 12, "--iters", 3000, "--chunk", 4, "--swarm-batch", 2]
     ref = _sweep(*common, "--json", tmp_path / "one.json")

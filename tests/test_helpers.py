@@ -37,7 +37,6 @@ def test_trees_equal_is_bitwise():
         assert_trees_equal(a, {"x": np.array([1.0 + 2**-52, np.nan]), "y": (np.int32(3),)})
 
 
-
 def test_each_worker_gets_an_equal_share_of_the_cpus_or_none():
     from tests._cpus import worker_cpus
 

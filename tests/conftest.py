@@ -14,6 +14,7 @@ file); a program compiled once is loaded after that. A user's own
 """
 
 import atexit
+import gc
 import os
 import shutil
 import tempfile
@@ -55,6 +56,15 @@ import pytest  # noqa: E402
 import seajax  # noqa: E402, F401
 from seajax._xla import ON_VALUES, release_compiled_code  # noqa: E402
 from tests.helpers import most_optimizations_disabled  # noqa: E402
+
+# Python's cyclic garbage collector: a test process traces and compiles thousands of
+# programs, and with the default thresholds a worker of a full run made about 55 full
+# collections of its ever larger heap (JAX's caches of traced and compiled programs),
+# 14-17 s of each worker's time. The objects of the imports are frozen (never scanned
+# again) and the collections made rarer; `release_compiled_code` (the fixture at the end
+# of this file) still collects everything when it frees compiled programs.
+gc.freeze()
+gc.set_threshold(50_000, 50, 50)
 
 REDUCED_OPTIMISATION = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in ON_VALUES
 jax.config.update("jax_disable_most_optimizations", REDUCED_OPTIMISATION)

@@ -172,39 +172,53 @@ def _held_field(t, z, args):
     return plant.field(t, z, u[None], scenario.load(t)[None])
 
 
-def _exact_steps(ts, W):
-    """The step of `lsim`: `ts[1] - ts[0]` for a uniform grid, the steps of a concrete
-    non-uniform one; a traced `ts` must be uniform (run-time check, threaded through `W`)."""
-    h = ts[1] - ts[0]
+def _exact_steps(ts):
+    """The step of `lsim` for a concrete `ts`: `ts[1] - ts[0]` for a uniform grid, the
+    steps of a non-uniform one (`None` for a traced `ts`, checked in `_uniform_step`)."""
     if _is_traced(ts):
-        tol = 1e-9 * jnp.abs(h) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
-        W = eqx.error_if(
-            W,
-            jnp.max(jnp.abs(jnp.diff(ts) - h)) > tol,
-            "`ts` must be uniformly spaced for method='exact' when `ts` is traced (under "
-            "jit/vmap/grad; within 1e-9 of the step); pass a concrete `ts` (a non-uniform "
-            "one is then discretised step by step) or use method='diffrax'",
-        )
-        return h, W
+        return None
     steps = np.diff(np.asarray(ts))
     if np.allclose(steps, steps[0], rtol=1e-9, atol=0):
-        return h, W
-    return jnp.asarray(steps, ts.dtype), W
+        return None
+    return jnp.asarray(steps, ts.dtype)
 
 
-def _check_sample_grid(ts, dt, r):
-    """A discrete controller runs on `ts`: consecutive samples must be `dt` apart."""
-    msg = "`ts` must be the discrete controller's sample grid, spaced by `controller.dt`"
+def _uniform_step(ts, W):
+    """`ts[1] - ts[0]`, and `W` with a run-time check that a traced `ts` is uniform."""
+    h = ts[1] - ts[0]
+    tol = 1e-9 * jnp.abs(h) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
+    W = eqx.error_if(
+        W,
+        jnp.max(jnp.abs(jnp.diff(ts) - h)) > tol,
+        "`ts` must be uniformly spaced for method='exact' when `ts` is traced (under "
+        "jit/vmap/grad; within 1e-9 of the step); pass a concrete `ts` (a non-uniform "
+        "one is then discretised step by step) or use method='diffrax'",
+    )
+    return h, W
+
+
+_GRID_MSG = "`ts` must be the discrete controller's sample grid, spaced by `controller.dt`"
+
+
+def _check_sample_grid(ts, dt) -> bool:
+    """A discrete controller runs on `ts`: consecutive samples must be `dt` apart.
+
+    Checked here for a concrete `ts` and `dt` (raises); returns `True` where one is traced
+    and the check must run with the loop (`_checked_grid`)."""
     if _is_traced(ts, dt):
-        tol = 1e-9 * jnp.abs(dt) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
-        bad = jnp.max(jnp.abs(jnp.diff(ts) - dt)) > tol
-        return eqx.error_if(r, bad, msg + " (checked at run time: `ts` or `dt` is traced)")
+        return True
     steps, h = np.diff(np.asarray(ts)), float(np.asarray(dt))
     if not np.allclose(steps, h, rtol=1e-9, atol=0):
         raise ValueError(
-            f"{msg} = {h:.6g} s; got steps from {steps.min():.6g} to {steps.max():.6g} s"
+            f"{_GRID_MSG} = {h:.6g} s; got steps from {steps.min():.6g} to {steps.max():.6g} s"
         )
-    return r
+    return False
+
+
+def _checked_grid(ts, dt, r):
+    tol = 1e-9 * jnp.abs(dt) + 16 * jnp.finfo(ts.dtype).eps * jnp.max(jnp.abs(ts))
+    bad = jnp.max(jnp.abs(jnp.diff(ts) - dt)) > tol
+    return eqx.error_if(r, bad, _GRID_MSG + " (checked at run time: `ts` or `dt` is traced)")
 
 
 def _sampled(plant, ctrl, scenario, ts, r, V, z0, c0, limit, method, substeps, solve):
@@ -366,12 +380,25 @@ def simulate_closed_loop(
     if c0.shape != init.shape:
         raise ValueError(f"`c0` must have shape {init.shape}; got {c0.shape}")
     V = _noise(scenario, sensor_noise, ts, controller.n_v)
+    solve = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    grid_at_run_time = _check_sample_grid(ts, controller.dt) if discrete else False
+    steps = _exact_steps(ts) if method == "exact" and not discrete else None
+    return _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, method=method,
+                discrete=discrete, grid_at_run_time=grid_at_run_time, substeps=substeps,
+                solve=solve)  # fmt: skip
+
+
+@eqx.filter_jit
+def _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, *, method, discrete,
+         grid_at_run_time, substeps, solve) -> ClosedLoopResult:  # fmt: skip
+    """The loop itself, once the arguments are checked: one compiled program for each
+    configuration (the operations one by one outside `jit` cost a first call about four
+    times as long, DESIGN.md "Compilation"); `steps` are a concrete non-uniform grid's."""
     r = jax.vmap(scenario.reference)(ts)
     d = jax.vmap(scenario.load)(ts)
-    solve = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
-
     if discrete:
-        r = _check_sample_grid(ts, controller.dt, r)
+        if grid_at_run_time:
+            r = _checked_grid(ts, controller.dt, r)
         Z, C, U, Ucmd, Y = _sampled(
             plant, controller, scenario, ts, r, V, z0, c0, limit, method, substeps, solve
         )
@@ -380,8 +407,11 @@ def simulate_closed_loop(
     W = jnp.concatenate([r[:, None], d[:, None], V], axis=1)
     s0 = jnp.concatenate([z0, c0])
     if method == "exact":
-        Acl, Bw = linear.close(plant.A, plant.B[:, :1], plant.B[:, 1:])
-        h, W = _exact_steps(ts, W)
+        Acl, Bw = controller.linear().close(plant.A, plant.B[:, :1], plant.B[:, 1:])
+        if steps is None:
+            h, W = _uniform_step(ts, W)
+        else:
+            h = steps
         S = lsim(Acl, Bw, W, h, x0=s0, hold="foh")
     else:
         sig = SampledInput(ts, W, hold="foh")

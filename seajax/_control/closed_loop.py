@@ -380,7 +380,9 @@ def simulate_closed_loop(
     if c0.shape != init.shape:
         raise ValueError(f"`c0` must have shape {init.shape}; got {c0.shape}")
     V = _noise(scenario, sensor_noise, ts, controller.n_v)
-    solve = dict(solver=solver, rtol=rtol, atol=atol, max_steps=max_steps)
+    tol = jnp.result_type(float)  # tolerances as arrays: a new value is not a new program
+    solve = dict(solver=solver, rtol=jnp.asarray(rtol, tol), atol=jnp.asarray(atol, tol),
+                 max_steps=max_steps)  # fmt: skip
     grid_at_run_time = _check_sample_grid(ts, controller.dt) if discrete else False
     steps = _exact_steps(ts) if method == "exact" and not discrete else None
     return _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, method=method,

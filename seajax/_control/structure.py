@@ -14,6 +14,7 @@ time-scaled matrix.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
@@ -123,6 +124,7 @@ def is_detectable(
     return is_stabilizable(A.T, C.T, discrete=discrete, rtol=rtol)
 
 
+@jax.jit
 def is_hurwitz(A: Float[Array, "n_x n_x"]) -> Bool[Array, ""]:
     r"""`True` iff `A` is Hurwitz: $A^T P + PA = -I$ has a positive definite solution $P$.
 

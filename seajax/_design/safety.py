@@ -40,6 +40,7 @@ controller so that a violating design is never returned as "best" silently.
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import equinox as eqx
@@ -244,11 +245,20 @@ def bandwidth(
     """
     A = _f(A)
     b, c = _f(b).astype(A.dtype), _f(c).astype(A.dtype)
+    if dt is not None:
+        dt = float(dt)
+        f_max = min(f_max, 0.5 / dt)
     level = 10.0 ** (dbdrop / 20.0)
+    return _bandwidth(A, b, c, level=level, f_min=float(f_min), f_max=float(f_max),
+                      n_grid=int(n_grid), n_bisect=int(n_bisect), dt=dt)  # fmt: skip
+
+
+@functools.partial(jax.jit, static_argnames=("level", "f_min", "f_max", "n_grid", "n_bisect", "dt"))
+def _bandwidth(A, b, c, *, level, f_min, f_max, n_grid, n_bisect, dt):
+    """`bandwidth` once its arguments are checked: one compiled program for each setting."""
     if dt is None:
         g0 = jnp.abs(c @ jnp.linalg.solve(-A, b))
     else:
-        f_max = min(f_max, 0.5 / float(dt))
         g0 = jnp.abs(c @ jnp.linalg.solve(jnp.eye(A.shape[0], dtype=A.dtype) - A, b))
     target = level * g0
 

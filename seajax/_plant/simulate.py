@@ -107,11 +107,28 @@ def integrate(
     collapsed) or the state becoming NaN or inf. The trajectory is never silently
     truncated.
     """
-    import diffrax as dfx  # here, not at import: `import seajax` stays light
-
     ts = _check_ts(ts)
     _check_solver_settings(rtol, atol, dt0, max_steps)
     x0 = jnp.asarray(x0)
+    for p in jax.tree_util.tree_leaves(args, is_leaf=lambda a: isinstance(a, SEAParams)):
+        if isinstance(p, SEAParams):
+            require_unbatched(p, "simulate")
+            param_conditions(p)  # its concrete fields, here (a `ValueError` naming the value)
+    tol = lambda v: None if v is None else jnp.asarray(v, dtype=ts.dtype)  # noqa: E731
+    # the tolerances as arrays: a new value is not a new program
+    return _integrate(field, x0, ts, args, solver=solver, rtol=tol(rtol), atol=tol(atol),
+                      dt0=tol(dt0), max_steps=max_steps, jump_ts=jump_ts, adjoint=adjoint,
+                      ts_traced=_is_traced(ts))  # fmt: skip
+
+
+@eqx.filter_jit
+def _integrate(field, x0, ts, args, *, solver, rtol, atol, dt0, max_steps, jump_ts, adjoint,
+               ts_traced):  # fmt: skip
+    """`integrate` once its settings are checked: the checks, the solve and its status in
+    one compiled program (not an operation at a time outside `jit`). `ts_traced`: the
+    caller's `ts` is traced, so its order is checked here, at run time."""
+    import diffrax as dfx  # here, not at import: `import seajax` stays light
+
     # One run-time check before the solve (threaded through `x0`, and `ts` when traced):
     # a non-finite start, a traced `ts` that does not increase, and the traced fields of
     # every SEAParams travelling in `args` (concrete ones are checked here, eagerly).
@@ -122,7 +139,7 @@ def integrate(
             p_preds, p_msgs = param_conditions(p)
             preds += p_preds
             msgs += p_msgs
-    if _is_traced(ts):
+    if ts_traced:
         preds.append(~jnp.all(jnp.isfinite(ts)) | jnp.any(jnp.diff(ts) <= 0))
         msgs.append(
             "`ts` must be finite and increasing; `ts` is traced (jit, vmap or grad), so "
@@ -136,7 +153,7 @@ def integrate(
     )
     bad = jnp.stack(preds)
     # the first failing condition names the message (a bad parameter before its effect)
-    if _is_traced(ts):  # thread `ts` too, so that this check runs before diffrax's own
+    if ts_traced:  # thread `ts` too, so that this check runs before diffrax's own
         x0, ts = eqx.branched_error_if((x0, ts), jnp.any(bad), jnp.argmax(bad), msgs)
     else:
         x0 = eqx.branched_error_if(x0, jnp.any(bad), jnp.argmax(bad), msgs)

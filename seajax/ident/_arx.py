@@ -13,6 +13,7 @@ files it under nonlinear identification (paper_notes.md item 11); the paper give
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
 
@@ -62,26 +63,31 @@ class PolyModel(LinearPredictor):
 
     def to_ss(self) -> StateSpaceModel:
         """Innovation-form state space with the same input-output and noise behaviour."""
-        blocks = [
-            _miso_ss(self.a[i], self.b[i], self.c[i], self.nk) for i in range(self.a.shape[0])
-        ]
-        A = jsl.block_diag(*[bl[0] for bl in blocks])
-        B = jnp.concatenate([bl[1] for bl in blocks], axis=0)
-        C = jsl.block_diag(*[bl[2][None, :] for bl in blocks])
-        D = jnp.stack([bl[3] for bl in blocks], axis=0)
-        K = jsl.block_diag(*[bl[4][:, None] for bl in blocks])
+        A, B, C, D, K, noise_cov = _poly_ss(self.a, self.b, self.c, self.noise_variance, self.nk)
         return StateSpaceModel(
             A=A,
             B=B,
             C=C,
             D=D,
             K=K,
-            noise_cov=jnp.diag(self.noise_variance),
+            noise_cov=noise_cov,
             u0=self.u0,
             y0=self.y0,
             dt=self.dt,
             method=self.method,
         )
+
+
+@functools.partial(jax.jit, static_argnames="nk")
+def _poly_ss(a, b, c, noise_variance, nk: int):
+    """The matrices of `PolyModel.to_ss`, one compiled program (not an operation at a time)."""
+    blocks = [_miso_ss(a[i], b[i], c[i], nk) for i in range(a.shape[0])]
+    A = jsl.block_diag(*[bl[0] for bl in blocks])
+    B = jnp.concatenate([bl[1] for bl in blocks], axis=0)
+    C = jsl.block_diag(*[bl[2][None, :] for bl in blocks])
+    D = jnp.stack([bl[3] for bl in blocks], axis=0)
+    K = jsl.block_diag(*[bl[4][:, None] for bl in blocks])
+    return A, B, C, D, K, jnp.diag(noise_variance)
 
 
 def _miso_ss(a, b, c, nk: int):

@@ -6,6 +6,7 @@ import warnings
 from collections.abc import Sequence
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -203,20 +204,7 @@ def score(
         raise ValueError(
             f"`output_names` must have {y.shape[1]} entries; got {len(names)}: {names}"
         )
-    values = dict(
-        fit=mt.fit_percent(ys, hs),
-        mean=jnp.mean(hs, axis=0),
-        sd=jnp.std(hs, axis=0, ddof=1),
-        y_mean=jnp.mean(ys, axis=0),
-        y_sd=jnp.std(ys, axis=0, ddof=1),
-        mae=mt.mae(ys, hs),
-        rmse=mt.rmse(ys, hs),
-        nrmse_mean=mt.nrmse(ys, hs, normalisation="mean"),
-        nrmse_range=mt.nrmse(ys, hs, normalisation="range"),
-        nrmse_std=mt.nrmse(ys, hs, normalisation="std"),
-        pearson=mt.pearson(ys, hs),
-        spearman=mt.spearman(ys, hs),
-    )
+    values = _score_values(ys, hs)
     undefined = _undefined(
         np.asarray(ys),
         np.asarray(hs),
@@ -238,6 +226,25 @@ def score(
         skip=int(skip),
         output_names=names,
         undefined=undefined,
+    )
+
+
+@jax.jit
+def _score_values(ys, hs) -> dict:
+    """The numbers of `score`, one compiled program for each shape."""
+    return dict(
+        fit=mt.fit_percent(ys, hs),
+        mean=jnp.mean(hs, axis=0),
+        sd=jnp.std(hs, axis=0, ddof=1),
+        y_mean=jnp.mean(ys, axis=0),
+        y_sd=jnp.std(ys, axis=0, ddof=1),
+        mae=mt.mae(ys, hs),
+        rmse=mt.rmse(ys, hs),
+        nrmse_mean=mt.nrmse(ys, hs, normalisation="mean"),
+        nrmse_range=mt.nrmse(ys, hs, normalisation="range"),
+        nrmse_std=mt.nrmse(ys, hs, normalisation="std"),
+        pearson=mt.pearson(ys, hs),
+        spearman=mt.spearman(ys, hs),
     )
 
 

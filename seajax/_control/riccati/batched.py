@@ -8,6 +8,8 @@ that decides between the unpivoted sweep and the pivoted solver (`linsolve`).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -68,6 +70,17 @@ def care_batched(
     linsolve = check_linsolve(linsolve)
     if refine_tol is not None and not refine_tol > 0:
         raise ValueError(f"`refine_tol` must be positive or None; got {refine_tol!r}")
+    return _care_batched(A, B, Q, R, max_iter=int(max_iter), rtol=float(rtol),
+                         residual_tol=float(residual_tol), linsolve=linsolve,
+                         refine_tol=None if refine_tol is None else float(refine_tol))  # fmt: skip
+
+
+@functools.partial(
+    jax.jit, static_argnames=("max_iter", "rtol", "residual_tol", "linsolve", "refine_tol")
+)
+def _care_batched(A, B, Q, R, *, max_iter, rtol, residual_tol, linsolve, refine_tol):
+    """`care_batched` once its options are checked: one compiled program for each batch
+    shape and setting (called outside `jit`, not an operation at a time)."""
     args = _particle_last(A, B, Q, R)
     kernel = "sweep" if linsolve == "auto" else linsolve
     sol = _sign_iteration(*args, max_iter=max_iter, rtol=rtol, residual_tol=residual_tol,

@@ -18,6 +18,8 @@ norm is not finite) the result is NaN, for that matrix or design only.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm as _pade_expm
@@ -65,6 +67,7 @@ def balance(X: Array, *, passes: int = 2) -> Array:
     return jax.lax.fori_loop(0, passes * n, one, jnp.ones((n,) + X.shape[2:], X.dtype))
 
 
+@functools.partial(jax.jit, static_argnames="passes")
 def expm(M: Float[Array, "n n"], *, passes: int = 4) -> Float[Array, "n n"]:
     r"""$e^M$ of one matrix: balanced (`balance`), then Pade with scaling and squaring.
 
@@ -76,6 +79,7 @@ def expm(M: Float[Array, "n n"], *, passes: int = 4) -> Float[Array, "n n"]:
     return E * d[:, None] / d[None, :]
 
 
+@functools.partial(jax.jit, static_argnames="method")
 def hold_blocks(
     A: Float[Array, "n n"], B: Float[Array, "n m"], dt, method: str
 ) -> tuple[Array, Array, Array]:
@@ -163,6 +167,7 @@ def _taylor_squared(X, Y, gamma, *, theta, degree, max_squarings):
     return E if Y is None else (E, U[:, n : n + m] * d[:, None], U[:, n + m :] * d[:, None])
 
 
+@functools.partial(jax.jit, static_argnames=("theta", "degree"))
 def expm_batched(
     X: Float[Array, "n n P"], *, theta: float = 1.0, degree: int = 18
 ) -> Float[Array, "n n P"]:
@@ -172,6 +177,7 @@ def expm_batched(
     )
 
 
+@functools.partial(jax.jit, static_argnames=("theta", "degree"))
 def hold_blocks_batched(
     X: Float[Array, "n n P"],
     Y: Float[Array, "n m P"],

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -83,6 +85,12 @@ def lsim(
             shown = repr(d.item()) if d.ndim == 0 else repr(d)
             raise ValueError(f"`dt` must be > 0 and finite; got {shown}")
     x0 = jnp.zeros(A.shape[0], A.dtype) if x0 is None else jnp.asarray(x0, A.dtype)
+    return _lsim(A, B, u, dt, x0, hold)
+
+
+@functools.partial(jax.jit, static_argnames="hold")
+def _lsim(A, B, u, dt, x0, hold):
+    """`lsim` once its arguments are checked: one compiled program for each shape."""
 
     def step(x, mats_u):
         (Ad, B0, B1), (uk, uk1) = mats_u

@@ -60,11 +60,13 @@ from tests.helpers import most_optimizations_disabled  # noqa: E402
 # Python's cyclic garbage collector: a test process traces and compiles thousands of
 # programs, and with the default thresholds a worker of a full run made about 55 full
 # collections of its ever larger heap (JAX's caches of traced and compiled programs),
-# 14-17 s of each worker's time. The objects of the imports are frozen (never scanned
-# again) and the collections made rarer; `release_compiled_code` (the fixture at the end
-# of this file) still collects everything when it frees compiled programs.
-gc.freeze()
-gc.set_threshold(50_000, 50, 50)
+# 14-17 s of each worker's time (DESIGN.md, "The test suite's time"). The objects of the
+# imports are frozen (never scanned again) and the collections made rarer;
+# `release_compiled_code` (the fixture at the end of this file) still collects everything
+# when it frees compiled programs. SEAJAX_TESTS_GC=0 keeps Python's defaults.
+if os.environ.get("SEAJAX_TESTS_GC", "1").strip().lower() not in ("0", "false", "no", "off"):
+    gc.freeze()
+    gc.set_threshold(50_000, 50, 50)
 
 REDUCED_OPTIMISATION = os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"].strip().lower() in ON_VALUES
 jax.config.update("jax_disable_most_optimizations", REDUCED_OPTIMISATION)

@@ -29,7 +29,11 @@ RULES = {
         ("seajax._control", "seajax._tune", "seajax._design", "seajax.ident"),
         None,
     ),
-    "linalg": ("seajax._linalg", None, ("seajax._linalg", "seajax._xla", "seajax._precision")),
+    "linalg": (
+        "seajax._linalg",
+        None,
+        ("seajax._linalg", "seajax._xla", "seajax._precision", "seajax._jit"),
+    ),
 }
 
 

@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from .._params import SEAParams
 from .._plant.discretize import c2d, lsim
 from .._plant.patient import Patient
@@ -390,7 +391,7 @@ def simulate_closed_loop(
                 solve=solve)  # fmt: skip
 
 
-@eqx.filter_jit
+@compiled_outside_jit(filter=True)
 def _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, *, method, discrete,
          grid_at_run_time, substeps, solve) -> ClosedLoopResult:  # fmt: skip
     """The loop itself, once the arguments are checked: one compiled program for each

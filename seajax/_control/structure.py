@@ -14,11 +14,11 @@ time-scaled matrix.
 from __future__ import annotations
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from .._jit import compiled_outside_jit
 from .._params import SEAParams
 
 __all__ = [
@@ -124,7 +124,7 @@ def is_detectable(
     return is_stabilizable(A.T, C.T, discrete=discrete, rtol=rtol)
 
 
-@jax.jit
+@compiled_outside_jit
 def is_hurwitz(A: Float[Array, "n_x n_x"]) -> Bool[Array, ""]:
     r"""`True` iff `A` is Hurwitz: $A^T P + PA = -I$ has a positive definite solution $P$.
 

@@ -40,7 +40,6 @@ controller so that a violating design is never returned as "best" silently.
 
 from __future__ import annotations
 
-import functools
 import warnings
 
 import equinox as eqx
@@ -50,6 +49,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from .._control.structure import is_hurwitz
+from .._jit import compiled_outside_jit
 from .._params import SEAParams
 from .._plant.stepper import stall_force
 
@@ -253,7 +253,7 @@ def bandwidth(
                       n_grid=int(n_grid), n_bisect=int(n_bisect), dt=dt)  # fmt: skip
 
 
-@functools.partial(jax.jit, static_argnames=("level", "f_min", "f_max", "n_grid", "n_bisect", "dt"))
+@compiled_outside_jit(static_argnames=("level", "f_min", "f_max", "n_grid", "n_bisect", "dt"))
 def _bandwidth(A, b, c, *, level, f_min, f_max, n_grid, n_bisect, dt):
     """`bandwidth` once its arguments are checked: one compiled program for each setting."""
     if dt is None:

@@ -18,13 +18,12 @@ norm is not finite) the result is NaN, for that matrix or design only.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import expm as _pade_expm
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from .batched import bcast, beye, bmm
 
 __all__ = ["balance", "expm", "hold_blocks", "expm_batched", "hold_blocks_batched"]
@@ -67,7 +66,7 @@ def balance(X: Array, *, passes: int = 2) -> Array:
     return jax.lax.fori_loop(0, passes * n, one, jnp.ones((n,) + X.shape[2:], X.dtype))
 
 
-@functools.partial(jax.jit, static_argnames="passes")
+@compiled_outside_jit(static_argnames="passes")
 def expm(M: Float[Array, "n n"], *, passes: int = 4) -> Float[Array, "n n"]:
     r"""$e^M$ of one matrix: balanced (`balance`), then Pade with scaling and squaring.
 
@@ -79,7 +78,7 @@ def expm(M: Float[Array, "n n"], *, passes: int = 4) -> Float[Array, "n n"]:
     return E * d[:, None] / d[None, :]
 
 
-@functools.partial(jax.jit, static_argnames="method")
+@compiled_outside_jit(static_argnames="method")
 def hold_blocks(
     A: Float[Array, "n n"], B: Float[Array, "n m"], dt, method: str
 ) -> tuple[Array, Array, Array]:
@@ -167,7 +166,7 @@ def _taylor_squared(X, Y, gamma, *, theta, degree, max_squarings):
     return E if Y is None else (E, U[:, n : n + m] * d[:, None], U[:, n + m :] * d[:, None])
 
 
-@functools.partial(jax.jit, static_argnames=("theta", "degree"))
+@compiled_outside_jit(static_argnames=("theta", "degree"))
 def expm_batched(
     X: Float[Array, "n n P"], *, theta: float = 1.0, degree: int = 18
 ) -> Float[Array, "n n P"]:
@@ -177,7 +176,7 @@ def expm_batched(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("theta", "degree"))
+@compiled_outside_jit(static_argnames=("theta", "degree"))
 def hold_blocks_batched(
     X: Float[Array, "n n P"],
     Y: Float[Array, "n m P"],

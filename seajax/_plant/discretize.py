@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from .._linalg.expm import balance, hold_blocks
 
 __all__ = ["c2d", "lsim", "balance"]
@@ -88,7 +87,7 @@ def lsim(
     return _lsim(A, B, u, dt, x0, hold)
 
 
-@functools.partial(jax.jit, static_argnames="hold")
+@compiled_outside_jit(static_argnames="hold")
 def _lsim(A, B, u, dt, x0, hold):
     """`lsim` once its arguments are checked: one compiled program for each shape."""
 

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from .._params import SEAParams, param_conditions, require_unbatched
 from .discretize import lsim
 from .linear import linear_field, linear_model
@@ -121,7 +122,7 @@ def integrate(
                       ts_traced=_is_traced(ts))  # fmt: skip
 
 
-@eqx.filter_jit
+@compiled_outside_jit(filter=True)
 def _integrate(field, x0, ts, args, *, solver, rtol, atol, dt0, max_steps, jump_ts, adjoint,
                ts_traced):  # fmt: skip
     """`integrate` once its settings are checked: the checks, the solve and its status in

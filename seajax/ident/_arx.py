@@ -13,7 +13,6 @@ files it under nonlinear identification (paper_notes.md item 11); the paper give
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections.abc import Sequence
 
@@ -25,6 +24,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from ._checks import require_ints
 from ._data import IOData, experiments, float_array
 from ._metrics import fit_percent
@@ -78,7 +78,7 @@ class PolyModel(LinearPredictor):
         )
 
 
-@functools.partial(jax.jit, static_argnames="nk")
+@compiled_outside_jit(static_argnames="nk")
 def _poly_ss(a, b, c, noise_variance, nk: int):
     """The matrices of `PolyModel.to_ss`, one compiled program (not an operation at a time)."""
     blocks = [_miso_ss(a[i], b[i], c[i], nk) for i in range(a.shape[0])]

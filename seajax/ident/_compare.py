@@ -6,11 +6,11 @@ import warnings
 from collections.abc import Sequence
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._jit import compiled_outside_jit
 from . import _metrics as mt
 from ._checks import UndefinedScoreWarning
 from ._data import IOData
@@ -229,7 +229,7 @@ def score(
     )
 
 
-@jax.jit
+@compiled_outside_jit
 def _score_values(ys, hs) -> dict:
     """The numbers of `score`, one compiled program for each shape."""
     return dict(

@@ -8,12 +8,11 @@ that decides between the unpivoted sweep and the pivoted solver (`linsolve`).
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..._jit import compiled_outside_jit
 from ..._linalg import config
 from ..._linalg.batched import bcast, beye, bmm, bT, inverse, sweep_inverse
 from ..._linalg.solve import check_linsolve, is_positive_definite
@@ -75,8 +74,8 @@ def care_batched(
                          refine_tol=None if refine_tol is None else float(refine_tol))  # fmt: skip
 
 
-@functools.partial(
-    jax.jit, static_argnames=("max_iter", "rtol", "residual_tol", "linsolve", "refine_tol")
+@compiled_outside_jit(
+    static_argnames=("max_iter", "rtol", "residual_tol", "linsolve", "refine_tol")
 )
 def _care_batched(A, B, Q, R, *, max_iter, rtol, residual_tol, linsolve, refine_tol):
     """`care_batched` once its options are checked: one compiled program for each batch

@@ -64,7 +64,7 @@ from tests.helpers import most_optimizations_disabled  # noqa: E402
 # imports are frozen (never scanned again) and the collections made rarer;
 # `release_compiled_code` (the fixture at the end of this file) still collects everything
 # when it frees compiled programs. SEAJAX_TESTS_GC=0 keeps Python's defaults.
-if os.environ.get("SEAJAX_TESTS_GC", "1").strip().lower() not in ("0", "false", "no", "off"):
+if os.environ.get("SEAJAX_TESTS_GC", "1").strip().lower() in ON_VALUES:
     gc.freeze()
     gc.set_threshold(50_000, 50, 50)
 

@@ -386,17 +386,18 @@ def simulate_closed_loop(
                  max_steps=max_steps)  # fmt: skip
     grid_at_run_time = _check_sample_grid(ts, controller.dt) if discrete else False
     steps = _exact_steps(ts) if method == "exact" and not discrete else None
-    return _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, method=method,
+    return _run(plant, controller, linear, scenario, ts, V, z0, c0, limit, steps, method=method,
                 discrete=discrete, grid_at_run_time=grid_at_run_time, substeps=substeps,
                 solve=solve)  # fmt: skip
 
 
 @compiled_outside_jit(filter=True)
-def _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, *, method, discrete,
+def _run(plant, controller, linear, scenario, ts, V, z0, c0, limit, steps, *, method, discrete,
          grid_at_run_time, substeps, solve) -> ClosedLoopResult:  # fmt: skip
     """The loop itself, once the arguments are checked: one compiled program for each
     configuration (the operations one by one outside `jit` cost a first call about four
-    times as long, DESIGN.md "Compilation"); `steps` are a concrete non-uniform grid's."""
+    times as long, DESIGN.md "Compilation"); `linear` is `controller.linear()` (`None` for a
+    discrete controller), `steps` a concrete non-uniform grid's."""
     r = jax.vmap(scenario.reference)(ts)
     d = jax.vmap(scenario.load)(ts)
     if discrete:
@@ -410,7 +411,7 @@ def _run(plant, controller, scenario, ts, V, z0, c0, limit, steps, *, method, di
     W = jnp.concatenate([r[:, None], d[:, None], V], axis=1)
     s0 = jnp.concatenate([z0, c0])
     if method == "exact":
-        Acl, Bw = controller.linear().close(plant.A, plant.B[:, :1], plant.B[:, 1:])
+        Acl, Bw = linear.close(plant.A, plant.B[:, :1], plant.B[:, 1:])
         if steps is None:
             h, W = _uniform_step(ts, W)
         else:
